@@ -46,7 +46,7 @@ novel: ellipsoid, hex_prism, pyramid, icosahedron (die), tri_prism, wedge (door 
        banana (tapered curved tube), frying_pan (thin-walled disc + handle, aluminium/wood),
        rock_b (flat slab, noise-displaced icosphere), rock_c (elongated, noise icosphere).
 The only category shared by both splits is "rock", and the novel rocks have very different
-aspect ratios (flat 8:1, elongated 3.5:1) from the compact train rock (1.5:1).
+aspect ratios (flat slab ~7:1:0.25, elongated ~3:1:1) from the compact train rock (~1.5:1:1).
 
 Densities (kg/m^3): rubber 1100, wood 700, plastic 950, ceramic 2300, steel 7800,
 aluminium 2700, stone 2600.  Effective (hollow / partly filled) densities, applied to the
@@ -364,7 +364,7 @@ def _single(name, split, category, visual, collision, material, notes=""):
                 collision, material, notes)
 
 
-def _noise_rock(seed, semi_axes_cm, subdivisions=2, amp=0.09, n_waves=7):
+def _noise_rock(seed, semi_axes_cm, subdivisions=3, amp=0.12, n_waves=6):
     import trimesh
 
     rng = np.random.default_rng(seed)
@@ -375,7 +375,7 @@ def _noise_rock(seed, semi_axes_cm, subdivisions=2, amp=0.09, n_waves=7):
     for _ in range(n_waves):
         w = rng.normal(size=3)
         w /= np.linalg.norm(w)
-        freq = rng.uniform(1.5, 3.5)
+        freq = rng.uniform(0.6, 1.6)
         phase = rng.uniform(0.0, 2.0 * np.pi)
         a = amp * rng.uniform(0.5, 1.0)
         disp += a * np.sin(freq * (U @ w) * np.pi + phase)
