@@ -1,0 +1,639 @@
+"""Networks and shared training utilities for the catching teacher (PPO) and, later, the depth student.
+
+Contents, in order:
+  1. RunningMeanStd       - observation / value normaliser kept as module buffers (saved and exported with the policy)
+  2. ActorCriticCfg       - network sizes (defaults: LEAP_Hand_Sim LeapHandRotPPO.yaml, GRU 256 + MLP 512-256-128 elu)
+  3. reset_hidden         - zero the recurrent state of finished worlds
+  4. ConcatEncoder, RecurrentTrunk, ActorCritic
+                          - encoder -> GRU/LSTM -> MLP; the encoder is a swappable module so the student can put a
+                            depth CNN in front of the same recurrent core and action head
+  5. checkpoints          - save_checkpoint (atomic), load_checkpoint (weights_only, one clear CheckpointError),
+                            load_state_checked, capture/restore of every RNG as plain tensors
+  6. config_from_args     - argparse from a dataclass (no CLI library on the GPU machine)
+
+Recurrent state is passed explicitly everywhere (never stored in a module): it is a dict
+{"actor": (S, B, H), "critic": (S, B, H)} of plain tensors, where S = rnn_layers for a GRU and 2 * rnn_layers for an
+LSTM (h stacked on top of c). The batch is always dim 1, so one function resets, stores and indexes every kind.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import io
+import math
+import os
+import pickle
+import random
+import sys
+import tempfile
+import textwrap
+import tokenize
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 1. Running normaliser
+
+
+class RunningMeanStd(nn.Module):
+    """Running mean/variance of a stream of vectors (Chan et al. parallel update), as module buffers.
+
+    Kept in float64 because the count reaches ~1e9 samples in a 30-minute run (8192 worlds x 32 steps x thousands of
+    updates); float32 would stop absorbing new batches. forward() casts back to the input dtype.
+    """
+
+    def __init__(self, shape: int | tuple[int, ...], clip: float | None = 5.0, epsilon: float = 1e-8):
+        super().__init__()
+        shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        self.clip = clip  # in standard deviations; rl_games / LEAP_Hand_Sim clip normalised obs to +-5
+        self.epsilon = epsilon
+        self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
+        # starts at 0: the first batch then replaces the (0, 1) prior outright
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """x: (..., *shape). Merge the batch statistics into the running ones (Chan, Golub, LeVeque 1979)."""
+        x = x.reshape(-1, *self.mean.shape).to(torch.float64)
+        batch_count = x.shape[0]
+        if batch_count == 0:
+            return
+        batch_mean = x.mean(0)
+        batch_var = x.var(0, unbiased=False)
+        total = self.count + batch_count
+        delta = batch_mean - self.mean
+        # M2_total = M2_a + M2_b + delta^2 * n_a * n_b / n
+        m2 = self.var * self.count + batch_var * batch_count + delta.square() * self.count * batch_count / total
+        self.mean.add_(delta * batch_count / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        y = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.epsilon)
+        return y.clamp(-self.clip, self.clip) if self.clip is not None else y
+
+    def denormalize(self, y: torch.Tensor) -> torch.Tensor:
+        return y * torch.sqrt(self.var.to(y.dtype) + self.epsilon) + self.mean.to(y.dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.normalize(x)
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 2. Network configuration
+
+
+@dataclass
+class ActorCriticCfg:
+    rnn_type: str = "gru"  # "gru" | "lstm"; LEAP_Hand_Sim LeapHandRotPPO.yaml uses a GRU
+    rnn_hidden: int = 256  # units; LEAP_Hand_Sim GRU 256
+    rnn_layers: int = 1  # stacked RNN layers; LEAP_Hand_Sim 1
+    rnn_layer_norm: bool = True  # LayerNorm on the RNN output; LEAP_Hand_Sim layer_norm: True
+    rnn_concat_input: bool = True  # MLP reads [RNN output, encoder features]; LEAP_Hand_Sim concat_input: True
+    mlp_hidden: tuple[int, ...] = (512, 256, 128)  # units after the RNN; LEAP_Hand_Sim [512, 256, 128]
+    activation: str = "elu"  # "elu" | "relu" | "tanh"; LEAP_Hand_Sim / IsaacGymEnvs use elu
+    asymmetric_critic: bool = True  # critic reads obs["critic"] (privileged) instead of obs["policy"]; DeXtreme-style
+    critic_rnn_hidden: int = 256  # units of the critic's own RNN
+    critic_mlp_hidden: tuple[int, ...] = (512, 256, 128)  # units of the critic's MLP
+    init_log_std: float = 0.0  # log sigma at init, actions in [-1, 1]; rl_games sigma_init const 0 (sigma = 1)
+    log_std_min: float = -5.0  # clamp: keeps the Gaussian from collapsing to a numerically singular one
+    log_std_max: float = 1.0  # clamp: sigma > e is pure noise once actions are clipped to [-1, 1]
+    normalize_obs: bool = True  # running obs normalisation; rl_games normalize_input (CleanRL lacks it, scores 4.5x less)
+    normalize_value: bool = True  # value head predicts normalised returns; rl_games normalize_value
+    obs_clip: float = 5.0  # clip of normalised obs, in standard deviations; rl_games
+
+
+_ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh}
+
+
+def _mlp(in_dim: int, hidden: tuple[int, ...], activation: str) -> tuple[nn.Sequential, int]:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        linear = nn.Linear(in_dim, width)
+        nn.init.orthogonal_(linear.weight, math.sqrt(2))  # CleanRL layer_init: keeps activations O(1) through ELU/ReLU
+        nn.init.zeros_(linear.bias)
+        layers += [linear, _ACTIVATIONS[activation]()]
+        in_dim = width
+    return nn.Sequential(*layers), in_dim
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 3. Hidden-state reset
+
+
+def reset_hidden(hidden, done: torch.Tensor):
+    """Zero exactly the batch rows (dim 1) where done is True; other rows are returned bit-identical.
+
+    hidden: a (S, B, H) tensor or a dict of them. torch.where rather than multiplying by (1 - done), so a non-finite
+    state in a finished world (physics blow-up) is cleared rather than turned into NaN * 0 = NaN.
+    """
+    if isinstance(hidden, dict):
+        return {k: reset_hidden(v, done) for k, v in hidden.items()}
+    return torch.where(done.view(1, -1, 1), torch.zeros((), dtype=hidden.dtype, device=hidden.device), hidden)
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 4. Networks
+
+
+class ConcatEncoder(nn.Module):
+    """The teacher's encoder: concatenates the named (already normalised) observation vectors.
+
+    Encoder contract (what a student's CNN encoder must also satisfy): forward(obs) takes a dict of (M, ...) tensors
+    and returns (M, out_dim) features; `out_dim` is an int attribute.
+    """
+
+    def __init__(self, keys: tuple[str, ...], obs_dims: dict[str, int]):
+        super().__init__()
+        self.keys = tuple(keys)
+        self.out_dim = sum(int(obs_dims[k]) for k in self.keys)
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.cat([obs[k] for k in self.keys], dim=-1)
+
+
+class RecurrentTrunk(nn.Module):
+    """encoder -> GRU/LSTM -> (LayerNorm) -> MLP on [rnn_out, features]. Produces features; heads live outside."""
+
+    def __init__(self, encoder: nn.Module, rnn_type: str, rnn_hidden: int, rnn_layers: int, layer_norm: bool,
+                 concat_input: bool, mlp_hidden: tuple[int, ...], activation: str):
+        super().__init__()
+        if rnn_type not in ("gru", "lstm"):
+            raise ValueError(f"rnn_type must be 'gru' or 'lstm', got {rnn_type!r}")
+        self.encoder = encoder
+        self.rnn_type = rnn_type
+        self.rnn_layers = rnn_layers
+        self.rnn_hidden = rnn_hidden
+        rnn_cls = nn.GRU if rnn_type == "gru" else nn.LSTM
+        self.rnn = rnn_cls(encoder.out_dim, rnn_hidden, num_layers=rnn_layers)  # (T, B, F) layout
+        self.norm = nn.LayerNorm(rnn_hidden) if layer_norm else nn.Identity()
+        self.concat_input = concat_input
+        mlp_in = rnn_hidden + (encoder.out_dim if concat_input else 0)
+        self.mlp, self.out_dim = _mlp(mlp_in, tuple(mlp_hidden), activation)
+
+    @property
+    def state_size(self) -> int:
+        """Rows of the state tensor: h for a GRU, h then c for an LSTM."""
+        return self.rnn_layers * (2 if self.rnn_type == "lstm" else 1)
+
+    def initial_state(self, batch_size: int, device: torch.device | str | None = None) -> torch.Tensor:
+        device = device if device is not None else next(self.parameters()).device
+        return torch.zeros(self.state_size, batch_size, self.rnn_hidden, device=device)
+
+    def _rnn_step(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (B, F), state (S, B, H) -> y (B, H), new state. One call of the same nn.GRU/LSTM for act and evaluate,
+        so the log-probs recomputed in the update match those of the rollout."""
+        if self.rnn_type == "gru":
+            y, state = self.rnn(x.unsqueeze(0), state.contiguous())
+        else:
+            h, c = state.split(self.rnn_layers, dim=0)
+            y, (h, c) = self.rnn(x.unsqueeze(0), (h.contiguous(), c.contiguous()))
+            state = torch.cat([h, c], dim=0)
+        return y.squeeze(0), state
+
+    def _head(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        y = self.norm(y)
+        return self.mlp(torch.cat([y, x], dim=-1) if self.concat_input else y)
+
+    def step(self, obs: dict[str, torch.Tensor], state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs: dict of (B, ...), state (S, B, H) -> features (B, out_dim), new state."""
+        x = self.encoder(obs)
+        y, state = self._rnn_step(x, state)
+        return self._head(y, x), state
+
+    def sequence(self, obs_seq: dict[str, torch.Tensor], state0: torch.Tensor,
+                 episode_starts: torch.Tensor) -> torch.Tensor:
+        """obs_seq: dict of (T, B, ...), state0 (S, B, H), episode_starts (T, B) bool -> features (T, B, out_dim).
+
+        The state is zeroed before every step t where episode_starts[t] (obs_seq[t] is a new episode's first obs), so a
+        sequence may span episode boundaries. Step by step, since a reset can fall on any step of any row.
+        """
+        T, B = episode_starts.shape
+        flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs_seq.items()}  # (T*B, ...): encoder sees a batch
+        x = self.encoder(flat).reshape(T, B, -1)  # (T, B, F)
+        state = state0
+        ys = []
+        for t in range(T):
+            state = reset_hidden(state, episode_starts[t])
+            y, state = self._rnn_step(x[t], state)
+            ys.append(y)
+        return self._head(torch.stack(ys), x)  # (T, B, out_dim)
+
+
+class PolicyEval(NamedTuple):
+    log_prob: torch.Tensor  # (T, B) log pi(a | history), summed over action dims
+    entropy: torch.Tensor  # (T, B) Gaussian entropy, summed over action dims
+    value: torch.Tensor  # (T, B) in (scaled) reward units, already denormalised
+    action_mean: torch.Tensor  # (T, B, A) for the bounds loss
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+class ActorCritic(nn.Module):
+    """Recurrent Gaussian actor and (optionally asymmetric) recurrent critic, each with its own trunk.
+
+    obs_dims: {obs name: vector size} from env.obs_dims. actor_encoder / critic_encoder: optional modules replacing the
+    default ConcatEncoder (the student's depth CNN goes here); normalized_keys: which obs get a RunningMeanStd
+    (default: every key the default encoders read). Hidden state is explicit: see the module docstring.
+    """
+
+    def __init__(self, obs_dims: dict[str, int], num_actions: int, cfg: ActorCriticCfg | None = None,
+                 actor_encoder: nn.Module | None = None, critic_encoder: nn.Module | None = None,
+                 normalized_keys: tuple[str, ...] | None = None):
+        super().__init__()
+        cfg = cfg or ActorCriticCfg()
+        self.cfg = cfg
+        self.obs_dims = {k: int(v) for k, v in obs_dims.items()}
+        self.num_actions = int(num_actions)
+        self.actor_keys = ("policy",)
+        self.critic_keys = ("critic",) if cfg.asymmetric_critic else ("policy",)
+        if normalized_keys is None:
+            normalized_keys = tuple(dict.fromkeys(self.actor_keys + self.critic_keys))
+        self.obs_normalizers = nn.ModuleDict(
+            {k: RunningMeanStd(self.obs_dims[k], clip=cfg.obs_clip) for k in normalized_keys} if cfg.normalize_obs else {})
+
+        actor_encoder = actor_encoder or ConcatEncoder(self.actor_keys, self.obs_dims)
+        critic_encoder = critic_encoder or ConcatEncoder(self.critic_keys, self.obs_dims)
+        self.actor = RecurrentTrunk(actor_encoder, cfg.rnn_type, cfg.rnn_hidden, cfg.rnn_layers, cfg.rnn_layer_norm,
+                                    cfg.rnn_concat_input, cfg.mlp_hidden, cfg.activation)
+        self.critic = RecurrentTrunk(critic_encoder, cfg.rnn_type, cfg.critic_rnn_hidden, cfg.rnn_layers,
+                                     cfg.rnn_layer_norm, cfg.rnn_concat_input, cfg.critic_mlp_hidden, cfg.activation)
+        self.action_mean = nn.Linear(self.actor.out_dim, self.num_actions)
+        nn.init.orthogonal_(self.action_mean.weight, 0.01)  # near-zero initial means: start from the neutral pose
+        nn.init.zeros_(self.action_mean.bias)
+        self.log_std = nn.Parameter(torch.full((self.num_actions,), float(cfg.init_log_std)))
+        self.value_head = nn.Linear(self.critic.out_dim, 1)
+        nn.init.orthogonal_(self.value_head.weight, 1.0)
+        nn.init.zeros_(self.value_head.bias)
+        self.value_normalizer = RunningMeanStd((1,), clip=None) if cfg.normalize_value else None
+
+    # -- model description, so a checkpoint alone can rebuild the network (evaluation, distillation) --
+    def describe(self) -> dict:
+        return {"obs_dims": dict(self.obs_dims), "num_actions": self.num_actions, "cfg": dataclasses.asdict(self.cfg)}
+
+    @classmethod
+    def from_description(cls, desc: dict) -> "ActorCritic":
+        return cls(desc["obs_dims"], desc["num_actions"], dataclass_from_dict(ActorCriticCfg, desc["cfg"]))
+
+    # -- hidden state --
+    def initial_hidden(self, batch_size: int, device: torch.device | str | None = None) -> dict[str, torch.Tensor]:
+        return {"actor": self.actor.initial_state(batch_size, device),
+                "critic": self.critic.initial_state(batch_size, device)}
+
+    reset_hidden = staticmethod(reset_hidden)  # so callers holding only the agent can reset
+
+    # -- normalisation --
+    def normalize_obs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: (self.obs_normalizers[k](v) if k in self.obs_normalizers else v) for k, v in obs.items()}
+
+    @torch.no_grad()
+    def update_obs_normalizers(self, obs: dict[str, torch.Tensor]) -> None:
+        """obs: dict of (..., dim) batches, e.g. a whole rollout (T, N, dim)."""
+        for k, rms in self.obs_normalizers.items():
+            rms.update(obs[k])
+
+    def _denormalize_value(self, v: torch.Tensor) -> torch.Tensor:
+        return self.value_normalizer.denormalize(v) if self.value_normalizer is not None else v
+
+    def normalize_value(self, v: torch.Tensor) -> torch.Tensor:
+        """Reward units -> the value head's output units (identity without value normalisation)."""
+        if self.value_normalizer is None:
+            return v
+        vn = self.value_normalizer
+        return (v - vn.mean.to(v.dtype)) / torch.sqrt(vn.var.to(v.dtype) + vn.epsilon)
+
+    def _log_std(self) -> torch.Tensor:
+        return self.log_std.clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+
+    def _log_prob(self, actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+        z = (actions - mean) * torch.exp(-log_std)
+        return (-0.5 * z.square() - log_std - _HALF_LOG_2PI).sum(-1)
+
+    # -- acting (one step, rollout) --
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor], hidden: dict[str, torch.Tensor]):
+        """One step for B worlds. hidden must already be reset for worlds starting an episode (reset_hidden).
+
+        Returns (action (B, A) unclipped sample, log_prob (B,), value (B,) in reward units, new_hidden).
+        """
+        obs = self.normalize_obs(obs)
+        feat, h_actor = self.actor.step(obs, hidden["actor"])
+        mean = self.action_mean(feat)
+        log_std = self._log_std()
+        action = mean + torch.exp(log_std) * torch.randn_like(mean)
+        log_prob = self._log_prob(action, mean, log_std)
+        cfeat, h_critic = self.critic.step(obs, hidden["critic"])
+        value = self._denormalize_value(self.value_head(cfeat)).squeeze(-1)
+        return action, log_prob, value, {"actor": h_actor, "critic": h_critic}
+
+    @torch.no_grad()
+    def act_deterministic(self, obs: dict[str, torch.Tensor], hidden: dict[str, torch.Tensor]):
+        """Action means for evaluation / export; runs only the actor. Returns (action_mean (B, A), new_hidden)."""
+        feat, h_actor = self.actor.step(self.normalize_obs(obs), hidden["actor"])
+        return self.action_mean(feat), {**hidden, "actor": h_actor}
+
+    @torch.no_grad()
+    def value(self, obs: dict[str, torch.Tensor], hidden: dict[str, torch.Tensor]):
+        """Critic only, for the bootstrap value after the last rollout step. Returns (value (B,), new_hidden).
+        The caller decides whether to keep new_hidden (the rollout does not: see rsl_rl PR #206)."""
+        cfeat, h_critic = self.critic.step(self.normalize_obs(obs), hidden["critic"])
+        return self._denormalize_value(self.value_head(cfeat)).squeeze(-1), {**hidden, "critic": h_critic}
+
+    # -- evaluating stored sequences (PPO update, with gradients) --
+    def evaluate(self, obs_seq: dict[str, torch.Tensor], hidden0: dict[str, torch.Tensor], done_seq: torch.Tensor,
+                 actions: torch.Tensor) -> PolicyEval:
+        """Re-run T steps of B sequences with gradients (truncated BPTT over T).
+
+        obs_seq: dict of (T, B, dim); hidden0: the state each sequence started from (as act() received it);
+        done_seq (T, B) bool: True where obs_seq[t] is the first obs of a new episode (the env's `done` of step t-1),
+        so the state is zeroed there; actions (T, B, A) as sampled. Returns PolicyEval(log_prob, entropy, value,
+        action_mean), unpackable as a tuple.
+        """
+        obs_seq = self.normalize_obs(obs_seq)
+        feat = self.actor.sequence(obs_seq, hidden0["actor"], done_seq)
+        mean = self.action_mean(feat)  # (T, B, A)
+        log_std = self._log_std()
+        log_prob = self._log_prob(actions, mean, log_std)
+        entropy = (log_std + 0.5 + _HALF_LOG_2PI).sum(-1).expand(log_prob.shape)  # state-independent sigma
+        cfeat = self.critic.sequence(obs_seq, hidden0["critic"], done_seq)
+        value = self._denormalize_value(self.value_head(cfeat)).squeeze(-1)
+        return PolicyEval(log_prob, entropy, value, mean)
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 5. Checkpoints: plain data only, written atomically, read with weights_only
+
+
+class CheckpointError(ValueError):
+    """A checkpoint could not be used; the message names the path and what is wrong."""
+
+
+_PLAIN_SCALARS = (bool, int, float, str, type(None))
+
+
+def _check_plain(obj: Any, where: str) -> None:
+    if isinstance(obj, torch.Tensor) or isinstance(obj, _PLAIN_SCALARS):
+        return
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if not isinstance(k, (str, int)):
+                raise TypeError(f"checkpoint payload{where}: key {k!r} is a {type(k).__name__}, not str/int")
+            _check_plain(v, f"{where}[{k!r}]")
+        return
+    if isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    raise TypeError(f"checkpoint payload{where} is a {type(obj).__module__}.{type(obj).__qualname__}; checkpoints hold "
+                    "only tensors, numbers, strings, None, lists/tuples and dicts (so weights_only loading works)")
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict) -> None:
+    """Write payload to path atomically: a temp file in the same directory, fsync, then os.replace.
+
+    A crash or Ctrl-C mid-write leaves the previous checkpoint intact. The payload is checked for plain types first,
+    so a checkpoint that would not load under weights_only=True is never written.
+    """
+    path = os.fspath(path)
+    _check_plain(payload, "")
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    try:  # make the rename itself durable
+        dir_fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError:
+        pass  # some filesystems refuse fsync on a directory; the file itself is already on disk
+
+
+def load_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu",
+                    required_keys: tuple[str, ...] = ()) -> dict:
+    """Load a checkpoint dict with torch.load(weights_only=True); any failure is one CheckpointError naming the path."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        what = "is a directory, not a checkpoint file" if os.path.isdir(path) else "does not exist"
+        raise CheckpointError(f"checkpoint {path!r} {what}")
+    try:
+        payload = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as e:
+        # weights_only refusals arrive as UnpicklingError with a long advice text; keep the line that names the culprit
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        culprit = next((ln for ln in lines if "Unsupported" in ln or "GLOBAL" in ln), lines[0] if lines else "")
+        if "weights_only" in str(e) or "Unsupported" in str(e):
+            raise CheckpointError(f"checkpoint {path!r} contains a pickled Python object, refused by "
+                                  f"torch.load(weights_only=True): {culprit}") from None
+        raise CheckpointError(f"checkpoint {path!r} is not a torch checkpoint or is corrupt: {culprit}") from None
+    except Exception as e:  # zip reader RuntimeError, EOFError, OSError ...: torch's message is deep and unhelpful
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"checkpoint {path!r} is not a torch checkpoint or is corrupt "
+                              f"({type(e).__name__}: {first})") from None
+    if not isinstance(payload, dict):
+        raise CheckpointError(f"checkpoint {path!r} holds a {type(payload).__name__}, expected a dict")
+    missing = [k for k in required_keys if k not in payload]
+    if missing:
+        raise CheckpointError(f"checkpoint {path!r} lacks keys {missing} (has {sorted(payload)})")
+    return payload
+
+
+def load_state_checked(target: nn.Module | torch.optim.Optimizer, state: dict, path: str, what: str) -> None:
+    """load_state_dict with the mismatch reported as a CheckpointError (path, what, missing/unexpected/shape)."""
+    if isinstance(target, nn.Module):
+        expected = target.state_dict()
+        missing = [k for k in expected if k not in state]
+        unexpected = [k for k in state if k not in expected]
+        shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(v.shape)}"
+                  for k, v in expected.items() if k in state and isinstance(state[k], torch.Tensor)
+                  and tuple(state[k].shape) != tuple(v.shape)]
+        if missing or unexpected or shapes:
+            parts = []
+            if shapes:
+                parts.append(f"incompatible shapes {shapes[:5]}" + (" ..." if len(shapes) > 5 else ""))
+            if missing:
+                parts.append(f"missing {missing[:5]}" + (" ..." if len(missing) > 5 else ""))
+            if unexpected:
+                parts.append(f"unexpected {unexpected[:5]}" + (" ..." if len(unexpected) > 5 else ""))
+            raise CheckpointError(f"checkpoint {path!r}: '{what}' does not fit this model: " + "; ".join(parts) +
+                                  " (was it trained with other network sizes or observation dims?)")
+        target.load_state_dict(state)
+        return
+    try:
+        target.load_state_dict(state)
+    except (ValueError, KeyError, RuntimeError) as e:
+        raise CheckpointError(f"checkpoint {path!r}: '{what}' does not fit: {e}") from None
+
+
+def capture_rng_state() -> dict:
+    """Every RNG the training touches, as plain tensors/numbers (checkpoint-safe under weights_only)."""
+    np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
+    py_version, py_state, py_gauss = random.getstate()
+    return {
+        "torch_cpu": torch.get_rng_state(),
+        "torch_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "numpy": {"name": np_name, "keys": torch.from_numpy(np_keys.astype(np.int64)), "pos": int(np_pos),
+                  "has_gauss": int(np_has_gauss), "cached_gaussian": float(np_gauss)},
+        "python": {"version": py_version, "state": torch.tensor(py_state, dtype=torch.int64), "gauss_next": py_gauss},
+    }
+
+
+def restore_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch_cpu"].cpu())
+    cuda_states = [s.cpu() for s in state.get("torch_cuda", [])]
+    if cuda_states and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(cuda_states[:torch.cuda.device_count()])
+    npst = state["numpy"]
+    np.random.set_state((npst["name"], npst["keys"].cpu().numpy().astype(np.uint32), npst["pos"], npst["has_gauss"],
+                         npst["cached_gaussian"]))
+    py = state["python"]
+    random.setstate((py["version"], tuple(int(x) for x in py["state"].tolist()), py["gauss_next"]))
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 6. Command line from a dataclass (argparse only: the GPU machine has no tyro)
+
+
+def _field_comments(cls) -> dict[str, str]:
+    """field name -> help text: the field's trailing `# comment`, else the comment lines right above it."""
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    comments: dict[int, str] = {}  # 1-based line -> comment text
+    code_lines: set[int] = set()
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT:
+            comments[tok.start[0]] = tok.string.lstrip("#").strip()
+        elif tok.type not in (tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT, tokenize.ENDMARKER):
+            code_lines.update(range(tok.start[0], tok.end[0] + 1))
+    class_node = ast.parse(source).body[0]
+    out = {}
+    for node in class_node.body:
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            trailing = [comments[ln] for ln in range(node.lineno, node.end_lineno + 1) if ln in comments]
+            if not trailing:
+                ln = node.lineno - 1
+                while ln in comments and ln not in code_lines:
+                    trailing.insert(0, comments[ln])
+                    ln -= 1
+            if trailing:
+                out[node.target.id] = " ".join(trailing)
+    return out
+
+
+def _unwrap_optional(tp) -> tuple[Any, bool]:
+    args = typing.get_args(tp)
+    if (typing.get_origin(tp) in (typing.Union, types.UnionType)) and type(None) in args:
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1:
+            return rest[0], True
+    return tp, False
+
+
+def _scalar_parser(tp, optional: bool, name: str):
+    if tp not in (int, float, str):
+        raise TypeError(f"config_from_args: field {name!r} has unsupported type {tp!r}")
+
+    def parse(text: str):
+        if optional and text.lower() == "none":
+            return None
+        return tp(text)
+    parse.__name__ = tp.__name__ + ("|None" if optional else "")
+    return parse
+
+
+def _add_dataclass_args(parser: argparse.ArgumentParser, cls, defaults, prefix: str, dests: dict) -> None:
+    hints = typing.get_type_hints(cls)
+    comments = _field_comments(cls)
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp, optional = _unwrap_optional(hints[f.name])
+        default = getattr(defaults, f.name)
+        if dataclasses.is_dataclass(tp):
+            _add_dataclass_args(parser, tp, default, f"{prefix}{f.name}.", dests)
+            continue
+        flag = "--" + prefix + f.name.replace("_", "-")
+        dest = (prefix + f.name).replace(".", "__")
+        dests[dest] = (prefix + f.name)
+        text = f.metadata.get("help") or comments.get(f.name, "")
+        help_text = f"{text} (default: {default!r})".replace("%", "%%")
+        if tp is bool:
+            parser.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=default, help=help_text)
+        elif typing.get_origin(tp) is tuple:
+            elem = typing.get_args(tp)[0]
+            parser.add_argument(flag, dest=dest, nargs="+", type=_scalar_parser(elem, False, f.name),
+                                default=default, help=help_text)
+        else:
+            parser.add_argument(flag, dest=dest, type=_scalar_parser(tp, optional, f.name), default=default,
+                                metavar=tp.__name__.upper(), help=help_text)
+
+
+def config_from_args(cls, argv: list[str] | None = None, defaults=None, description: str | None = None):
+    """Build cls from a command line: field `num_envs` -> `--num-envs N`, bool -> `--flag/--no-flag`,
+    tuple[int, ...] -> `--sizes 512 256`, `X | None` accepts `none`, nested dataclass field `model` -> `--model.x`.
+    Help comes from field metadata {"help": ...} or the field's comment. Unknown arguments are an error.
+    defaults: an instance of cls whose values replace the declared defaults (e.g. a resumed run's saved config).
+    """
+    defaults = defaults if defaults is not None else cls()
+    parser = argparse.ArgumentParser(description=description)
+    dests: dict[str, str] = {}
+    _add_dataclass_args(parser, cls, defaults, "", dests)
+    ns = vars(parser.parse_args(sys.argv[1:] if argv is None else argv))  # parse_args exits on unknown flags
+    flat = {dotted: ns[dest] for dest, dotted in dests.items()}
+    return _build_from_flat(cls, flat, "")
+
+
+def _build_from_flat(cls, flat: dict, prefix: str):
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp, _ = _unwrap_optional(hints[f.name])
+        if dataclasses.is_dataclass(tp):
+            kwargs[f.name] = _build_from_flat(tp, flat, f"{prefix}{f.name}.")
+        else:
+            value = flat[prefix + f.name]
+            kwargs[f.name] = tuple(value) if isinstance(value, list) else value
+    return cls(**kwargs)
+
+
+def dataclass_from_dict(cls, d: dict):
+    """Inverse of dataclasses.asdict for configs read back from a checkpoint: nested dataclasses rebuilt, lists ->
+    tuples; keys missing from d keep their defaults (older checkpoint); unknown keys are an error."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no fields {unknown}")
+    kwargs = {}
+    for name, value in d.items():
+        tp, _ = _unwrap_optional(hints[name])
+        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+            value = dataclass_from_dict(tp, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
