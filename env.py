@@ -1,0 +1,869 @@
+"""The batched catching environment: thousands of worlds, each throwing an object at the robot.
+
+    python env.py --bench --worlds 1024 4096 8192     # env-steps/s with random actions (GPU)
+
+`CatchEnv(num_envs, device, cfg=None)` (no cfg: the paper's set-up) simulates `num_envs` worlds of
+xArm6 + LEAP hand + one thrown object (scene.py) on Newton's MuJoCo-Warp solver, and exposes
+`reset() -> obs` and `step(actions) -> (obs, reward, done, info)`, all torch tensors on the env's
+device, zero-copy views of the Warp state. Everything per world is a torch op over all worlds; the
+physics of one control step is one CUDA graph.
+
+An episode: a short wait (the world's object is parked far above the scene until the next object
+refresh, see below), the throw (the object is launched on a ballistic path through a target in the
+reach box), the catch, and a hold phase. It ends when the object touches the floor, leaves the
+reach range, or at the time limit; it is a success when the object is held in the hand, off the
+floor, through the final `hold_s` seconds (`success()` below says exactly what "held" means).
+
+Object refresh: switching a world's object (Newton body variants) and re-randomising masses,
+friction, gains and gravity needs a solver notification that costs ~32 ms for 8192 worlds on an
+H100 whatever the number of worlds changed (docs/benchmarks.md). So worlds that reset wait, parked,
+and every `refresh_every` control steps all waiting worlds get their new object and parameters in
+one notification and are thrown together. The wait is part of the next episode, with zero reward.
+
+Host syncs inside `step`: one per object refresh (reading which worlds wait, to skip an idle
+refresh), none otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import warp as wp
+
+wp.config.quiet = True
+
+import newton  # noqa: E402
+
+import rewards  # noqa: E402
+import scene  # noqa: E402
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+
+
+@dataclass
+class CatchEnvCfg:
+    """Every field: unit, and the paper (source paper) or another source where there is one."""
+
+    # --- objects
+    manifest: str = scene.OBJECT_MANIFEST  # path; a user's manifest in the same format works the same way
+    split: str = "train"  # "train" (12 objects) or "novel" (18), paper: 12 training / 18 novel objects
+    object_scales: tuple = (0.8, 0.9, 1.0, 1.15, 1.3, 1.5, 1.65)  # unitless bins; paper sees the hand's limit above 1.5x
+    object_mass_range: tuple = (0.8, 1.2)  # x the manifest mass (scaled with size^3), domain randomisation
+    object_mass_max: float = 0.6  # kg, the LEAP hand's payload range; heavier draws are clipped
+    object_friction_range: tuple = (0.5, 1.2)  # Coulomb mu of the object, domain randomisation
+    # --- throws (paper: 0.5-9 m/s from 0.5-2.75 m away and 0.25-2 m high into the reach box, 0-150 deg, 0-40 deg/s spin)
+    target_x: tuple = (0.1, 0.45)  # m forward, robot base frame (paper)
+    target_y: tuple = (-0.4, 0.4)  # m sideways (paper)
+    target_z: tuple = (0.2, 0.55)  # m high (paper)
+    start_distance: tuple = (0.5, 2.75)  # m, horizontal distance from the robot base (paper)
+    start_height: tuple = (0.25, 2.0)  # m (paper)
+    start_azimuth_deg: float = 45.0  # deg either side of straight ahead (+x); ours
+    speed: tuple = (0.5, 9.0)  # m/s launch speed (paper)
+    launch_angle_deg: tuple = (0.0, 150.0)  # deg, elevation of the launch velocity (paper)
+    spin_deg_s: tuple = (0.0, 40.0)  # deg/s about a random axis (paper)
+    toss_file: str | None = None  # JSON list of tosses to replay world by world (assets/benchmark_tosses.json)
+    overhand_share: float = 0.5  # share of overhand (palm-down start) throws; the rest underhand
+    # --- curricula
+    throw_curriculum: bool = True
+    throw_stage_start: float = 0.0  # 0 = easiest throws, 1 = the full ranges above
+    throw_stage_step: float = 0.1  # stage increase when the success rate crosses the threshold
+    throw_success_threshold: float = 0.6  # success rate (EMA over recent episodes) to advance
+    object_curriculum: bool = True
+    objects_start: int = 2  # ball and cuboid first (paper)
+    object_success_threshold: float = 0.6  # success rate of the unlocked set to unlock the next object
+    curriculum_ema: float = 0.02  # weight of one refresh's successes in the running success rate
+    curriculum_min_episodes: int = 200  # episodes at a stage before it may advance
+    # --- timing (paper: ~190 ms latency)
+    physics_dt: float = 0.0025  # s; 9 m/s x 2.5 ms = 22 mm per step, under a phalanx's 22 mm (tests/test_env.py)
+    substeps: int = 8  # physics steps per control step: 20 ms control period, 50 Hz policy
+    episode_s: float = 2.6  # s from launch to the end: the longest flights (~1.3 s) plus the hold
+    hold_s: float = 0.5  # s the object must stay in the hand at the end for a success
+    refresh_every: int = 8  # control steps between object refreshes (see module docstring)
+    obs_latency_steps: tuple = (7, 10)  # control steps (20 ms each) the observations lag, inclusive
+    action_latency_steps: tuple = (0, 1)  # control steps the actions lag: 140-220 ms in all, ~190 ms mean
+    # --- noise (std devs of Gaussian observation noise)
+    noise_obj_pos: float = 0.01  # m
+    noise_obj_rot: float = 0.05  # rad
+    noise_obj_vel: float = 0.1  # m/s
+    noise_obj_angvel: float = 0.2  # rad/s
+    noise_ee_pos: float = 0.005  # m
+    noise_joint_pos: float = 0.01  # rad
+    noise_joint_vel: float = 0.1  # rad/s
+    noise_start_pose: float = 0.05  # rad on every robot joint at episode start
+    # --- domain randomisation at refresh
+    gravity_noise: float = 0.1  # m/s^2 per axis around (0, 0, -9.81)
+    robot_mass_range: tuple = (0.9, 1.1)  # x every robot link mass
+    pd_gain_range: tuple = (0.85, 1.15)  # x every PD gain
+    # --- actions
+    arm_action_scale: float = 1.0  # x the published joint speed (pi rad/s) per unit action: arm targets move by a * v_max * dt
+    hand_action: str = "absolute"  # "absolute": a in [-1, 1] maps onto the joint range (LEAP_Hand_Sim style)
+    # --- success and episode end
+    hold_radius: float = 0.12  # m, object centre within this of the palm centre counts as in the hand
+    floor_contact_force: float = 0.05  # N from the floor on the object ends the episode
+    max_range: float = 3.5  # m from the base: beyond, the object has left
+    blowup_speed: float = 50.0  # m/s or rad/s on any joint: the world is reset and counted
+    # --- rewards (paper Table I scales live in rewards.REWARD_SCALES)
+    mu_force_closure: float = 0.8  # friction used by the force-closure test (= scene.OBJECT_MU)
+    torsional_mu: float = 0.005  # m, soft-finger torsion of the LEAP pads
+    fc_num_dirs: int = 256  # wrench-space directions of the force-closure sweep (rewards.force_closure)
+    fc_refine_iters: int = 0  # 0: the plain support-function sweep (an upper bound of eps), cheap enough per step
+    grasp_radius: float = 0.08  # m, object this close to the palm centre counts as in the grasp for fingertip_palm_norm
+    open_dist: float = 0.15  # m, mean fingertip-palm distance of the open hand
+    # --- physics solver
+    njmax: int = 160  # constraint rows per world
+    nconmax: int = 48  # contacts per world
+    solver_iterations: int = 20
+    ls_iterations: int = 15
+    # --- depth camera (student issue): off by default
+    depth: bool = False
+    seed: int = 0
+
+    def validate(self) -> None:
+        def pair(name, lo=None, hi=None):
+            v = getattr(self, name)
+            if len(v) != 2 or not v[0] <= v[1]:
+                raise ValueError(f"CatchEnvCfg.{name} must be (low, high) with low <= high, got {v!r}")
+            if lo is not None and v[0] < lo or hi is not None and v[1] > hi:
+                raise ValueError(f"CatchEnvCfg.{name} must lie in [{lo}, {hi}], got {v!r}")
+
+        for name in ("target_x", "target_y", "target_z", "start_distance", "start_height", "speed",
+                     "launch_angle_deg", "spin_deg_s", "object_mass_range", "object_friction_range",
+                     "robot_mass_range", "pd_gain_range", "obs_latency_steps", "action_latency_steps"):
+            pair(name)
+        pair("speed", 0.0)
+        pair("start_distance", 0.0)
+        pair("obs_latency_steps", 0, 30)
+        pair("action_latency_steps", 0, 30)
+        for name in ("physics_dt", "episode_s", "hold_s", "hold_radius", "max_range"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"CatchEnvCfg.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.substeps < 1 or self.refresh_every < 1:
+            raise ValueError("CatchEnvCfg.substeps and refresh_every must be >= 1")
+        if not 0.0 <= self.overhand_share <= 1.0:
+            raise ValueError(f"CatchEnvCfg.overhand_share must be in [0, 1], got {self.overhand_share!r}")
+        if self.split not in ("train", "novel", "all"):
+            raise ValueError(f"CatchEnvCfg.split must be 'train', 'novel' or 'all', got {self.split!r}")
+        if not self.object_scales or min(self.object_scales) <= 0:
+            raise ValueError(f"CatchEnvCfg.object_scales must be positive, got {self.object_scales!r}")
+        if self.hold_s >= self.episode_s:
+            raise ValueError("CatchEnvCfg.hold_s must be shorter than episode_s")
+        if self.hand_action != "absolute":
+            raise ValueError(f"CatchEnvCfg.hand_action: only 'absolute' is implemented, got {self.hand_action!r}")
+        if self.objects_start < 1:
+            raise ValueError("CatchEnvCfg.objects_start must be >= 1")
+
+
+def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate v by unit quaternions q (x, y, z, w), broadcasting over leading dims."""
+    xyz, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * torch.cross(xyz, v, dim=-1)
+    return v + w * t + torch.cross(xyz, t, dim=-1)
+
+
+def quat_from_axis_angle(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    half = 0.5 * angle.unsqueeze(-1)
+    return torch.cat([axis * torch.sin(half), torch.cos(half)], dim=-1)
+
+
+def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                        aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], -1)
+
+
+def solve_launch_velocity(start: torch.Tensor, target: torch.Tensor, gravity: torch.Tensor, flight_time: torch.Tensor):
+    """Velocity that carries a point from `start` through `target` in `flight_time` under `gravity`."""
+    return (target - start - 0.5 * gravity * flight_time.unsqueeze(-1) ** 2) / flight_time.unsqueeze(-1)
+
+
+class CatchEnv:
+    """See the module docstring. Interface: reset(), step(actions), state_dict(), load_state_dict()."""
+
+    def __init__(self, num_envs: int, device: str = "cuda:0", cfg: CatchEnvCfg | None = None):
+        self.cfg = cfg = cfg or CatchEnvCfg()
+        cfg.validate()
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        wp.config.enable_backward = False
+        self.num_envs = N = num_envs
+        self.device = torch.device(device)
+        self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
+        self.stream = torch.cuda.Stream(self.device) if self.device.type == "cuda" else None
+        with self._on_stream():
+            self._build()
+
+    # ------------------------------------------------------------------------------------------
+    # construction
+    # ------------------------------------------------------------------------------------------
+    def _on_stream(self):
+        if self.stream is None:
+            return _NullCtx()
+        return _StreamCtx(self.stream)
+
+    def _build(self):
+        cfg, N, dev = self.cfg, self.num_envs, self.device
+        objects, base_dir = scene.load_objects(cfg.manifest, None if cfg.split == "all" else cfg.split)
+        self.objects = objects
+        self.object_names = [o["name"] for o in objects]
+        self.scene = scene.build_scene(N, objects, tuple(cfg.object_scales), base_dir=base_dir, device=self.wp_device)
+        self.physics = scene.Physics(
+            self.scene, dt=cfg.physics_dt, substeps=cfg.substeps, njmax=cfg.njmax, nconmax=cfg.nconmax,
+            iterations=cfg.solver_iterations, ls_iterations=cfg.ls_iterations, graph=True,
+        )
+        sc, model, ph = self.scene, self.scene.model, self.physics
+        self.control_dt = cfg.physics_dt * cfg.substeps
+        # steps from launch to the time limit; a whole episode adds the wait (< refresh_every steps)
+        self.flight_and_hold_steps = int(round(cfg.episode_s / self.control_dt))
+        self.max_episode_steps = self.flight_and_hold_steps + cfg.refresh_every
+        self.hold_steps = int(round(cfg.hold_s / self.control_dt))
+        self.num_actions = scene.NUM_ROBOT_DOFS
+        nq, nd, nb = sc.coords_per_world, sc.dofs_per_world, sc.bodies_per_world
+        self.nq, self.nd, self.nb = nq, nd, nb
+        self.gen = torch.Generator(device=dev)
+        self.gen.manual_seed(cfg.seed)
+
+        # zero-copy views of the Warp state (the captured graph always ends in physics.state_0)
+        self.q = wp.to_torch(ph.state_0.joint_q).view(N, nq)
+        self.qd = wp.to_torch(ph.state_0.joint_qd).view(N, nd)
+        self.body_q = wp.to_torch(ph.state_0.body_q).view(N, nb, 7)
+        self.target = wp.to_torch(ph.control.joint_target_q).view(N, nq)
+        self.contact_force = wp.to_torch(ph.sensor.force_matrix).view(N, ph.n_cols, 3)
+        self.contact_friction = wp.to_torch(ph.sensor.force_matrix_friction).view(N, ph.n_cols, 3)
+        self.contact_pos = wp.to_torch(ph.sensor.position_matrix).view(N, ph.n_cols, 3)
+        self.actuator_force = wp.to_torch(ph.observables.qfrc_actuator).view(N, nd)
+        self.overflow = wp.to_torch(ph.observables.overflow)
+        self.gravity_view = wp.to_torch(model.gravity)
+        self.body_mass_view = wp.to_torch(model.body_mass).view(N, nb)
+        self.body_inv_mass_view = wp.to_torch(model.body_inv_mass).view(N, nb)
+        self.body_inertia_view = wp.to_torch(model.body_inertia).view(N, nb, 3, 3)
+        self.body_inv_inertia_view = wp.to_torch(model.body_inv_inertia).view(N, nb, 3, 3)
+        self.shape_mu_view = wp.to_torch(model.shape_material_mu).view(-1)
+        self.ke_view = wp.to_torch(model.joint_target_ke).view(N, nd)
+        self.kd_view = wp.to_torch(model.joint_target_kd).view(N, nd)
+        self.nominal_ke = self.ke_view.clone()
+        self.nominal_kd = self.kd_view.clone()
+        self.nominal_robot_mass = self.body_mass_view[:, : sc.body["object"]].clone()
+        self.nominal_robot_inertia = self.body_inertia_view[:, : sc.body["object"]].clone()
+        self.joint_lower = wp.to_torch(model.joint_limit_lower).view(N, nd)[0, :22].clone()
+        self.joint_upper = wp.to_torch(model.joint_limit_upper).view(N, nd)[0, :22].clone()
+        self.joint_speed = wp.to_torch(model.joint_velocity_limit).view(N, nd)[0, :22].clone()
+
+        # contact columns: 0 = floor, then robot shapes; classify robot shapes as inner hand (catching
+        # surfaces: palm face, phalanges, pads) or outer (palm back, adapter, arm links)
+        shape_body = model.shape_body.numpy()
+        shape_type = model.shape_type.numpy()
+        shape_tf = model.shape_transform.numpy()
+        hand_bodies = set(range(sc.body["link6"] + 1, sc.body["object"]))
+        inner, outer = [], []
+        for col, shape in enumerate(ph.robot_shape_order, start=1):
+            b = shape_body[shape] % nb
+            is_palm_face = b == sc.body["palm"] and shape_type[shape] == int(newton.GeoType.BOX) and shape_tf[shape][2] > scene.ADAPTER_THICKNESS + 0.01
+            (inner if (b in hand_bodies or is_palm_face) else outer).append(col)
+        self.inner_cols = torch.tensor(inner, device=dev)
+        self.outer_cols = torch.tensor(outer, device=dev)
+        # object rows for friction randomisation: the object's shape rows in every world
+        obj_shape_rows = [i for i, b in enumerate(shape_body) if b >= 0 and b % nb == sc.body["object"]]
+        self.obj_shape_rows = torch.tensor(obj_shape_rows, device=dev).view(N, -1)
+        self.object_body_index = wp.array((np.arange(N) * nb + sc.body["object"]).astype(np.int32), dtype=wp.int32, device=self.wp_device)
+        self.variant_request = torch.full((N,), -1, dtype=torch.int32, device=dev)
+
+        # named frames: palm centre (+z = palm normal) and the four fingertip pads
+        self.palm_body = sc.body["palm"]
+        self.palm_offset = torch.tensor(sc.frames["palm_center"][1], device=dev)
+        self.tip_bodies = torch.tensor([sc.body[f"{f}_tip"] for f in scene.FINGERS], device=dev)
+        self.tip_offsets = torch.tensor([sc.frames[f"{f}_fingertip"][1] for f in scene.FINGERS], device=dev)
+
+        # object properties per variant (for privileged observations)
+        scales = torch.tensor([s for _, s in sc.variants], device=dev)
+        bbox = torch.tensor([objects[i]["bbox"] for i, _ in sc.variants], device=dev, dtype=torch.float32)
+        self.variant_object = torch.tensor([i for i, _ in sc.variants], device=dev)
+        self.variant_scale = scales
+        self.variant_bbox = bbox * scales.unsqueeze(-1)
+        self.variant_mass = torch.tensor([objects[i]["mass"] * s**3 for i, s in sc.variants], device=dev)
+        self.num_scales = len(cfg.object_scales)
+
+        # per-world episode state
+        z = lambda *s, dtype=torch.float32: torch.zeros(*s, device=dev, dtype=dtype)  # noqa: E731
+        self.episode_step = z(N, dtype=torch.long)
+        self.waiting = torch.ones(N, dtype=torch.bool, device=dev)
+        self.variant = torch.zeros(N, dtype=torch.long, device=dev)
+        self.mode = z(N)  # 1 = overhand
+        self.obj_mass = z(N)
+        self.obj_mu = z(N)
+        self.robot_mass_scale = torch.ones(N, device=dev)
+        self.gravity = torch.tensor([0.0, 0.0, -9.81], device=dev).repeat(N, 1)
+        self.obs_latency = z(N, dtype=torch.long)
+        self.act_latency = z(N, dtype=torch.long)
+        self.toss_start = z(N, 3)
+        self.toss_vel = z(N, 3)
+        self.toss_spin = z(N, 3)
+        self.toss_target = z(N, 3)
+        self.held_steps = z(N, dtype=torch.long)
+        self.prev_action = z(N, self.num_actions)
+        self.episode_sums = {k: z(N) for k in rewards.REWARD_SCALES}
+        self.episode_sums["total"] = z(N)
+        self.toss_list = None
+        if cfg.toss_file:
+            self.toss_list = load_tosses(cfg.toss_file, self.object_names, cfg.object_scales)
+            if len(self.toss_list) < N:
+                raise ValueError(f"{cfg.toss_file}: {len(self.toss_list)} tosses for {N} worlds")
+
+        # curricula
+        self.throw_stage = float(cfg.throw_stage_start if cfg.throw_curriculum else 1.0)
+        self.objects_unlocked = int(min(cfg.objects_start, len(objects)) if cfg.object_curriculum else len(objects))
+        self.success_ema = 0.0
+        self.stage_episodes = 0
+        self.total_episodes = 0
+        self.total_blowups = 0
+
+        # observation pipeline: latency ring buffers
+        self.hist_len = max(cfg.obs_latency_steps[1], cfg.action_latency_steps[1]) + 2
+        self.t = 0
+        self.obs_dims = {"proprio": 22 * 2 + 22 + 7 + 1}
+        self.obs_dims["policy"] = self.obs_dims["proprio"] + 13 + 3 + 4 + 3 + 1 + 1 + 1 + 1 + 1 + 3 + 2
+        self.obs_dims["critic"] = self.obs_dims["policy"]
+        self.obs_hist = {k: z(self.hist_len, N, d) for k, d in self.obs_dims.items() if k != "critic"}
+        self.act_hist = z(self.hist_len, N, self.num_actions)
+        self.arange = torch.arange(N, device=dev)
+
+    # ------------------------------------------------------------------------------------------
+    # public interface
+    # ------------------------------------------------------------------------------------------
+    def reset(self) -> dict:
+        with self._on_stream():
+            all_worlds = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+            self._begin_wait(all_worlds)
+            self._refresh(force=True)
+            obs = self._observe(fill_history=True)
+        self._join()
+        return obs
+
+    def step(self, actions: torch.Tensor):
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        with self._on_stream():
+            if self.stream is not None:
+                self.stream.wait_stream(torch.cuda.current_stream(self.device))
+            actions = actions.to(self.device, torch.float32).clamp(-1.0, 1.0)
+            self._apply_actions(actions)
+            self.physics.step()
+            self.t += 1
+            self.episode_step += 1
+            out = self._post_step(actions)
+        self._join()
+        return out
+
+    def state_dict(self) -> dict:
+        return {
+            "throw_stage": float(self.throw_stage),
+            "objects_unlocked": int(self.objects_unlocked),
+            "success_ema": float(self.success_ema),
+            "stage_episodes": int(self.stage_episodes),
+            "total_episodes": int(self.total_episodes),
+            "total_blowups": int(self.total_blowups),
+            "rng": self.gen.get_state().cpu() if self.device.type == "cpu" else self.gen.get_state(),
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.throw_stage = float(d["throw_stage"])
+        self.objects_unlocked = int(d["objects_unlocked"])
+        self.success_ema = float(d["success_ema"])
+        self.stage_episodes = int(d["stage_episodes"])
+        self.total_episodes = int(d["total_episodes"])
+        self.total_blowups = int(d.get("total_blowups", 0))
+        if "rng" in d:
+            self.gen.set_state(d["rng"].cpu() if isinstance(d["rng"], torch.Tensor) else torch.tensor(d["rng"], dtype=torch.uint8))
+
+    def curriculum(self) -> dict:
+        return {"throw_stage": self.throw_stage, "objects_unlocked": float(self.objects_unlocked),
+                "success_ema": self.success_ema}
+
+    # ------------------------------------------------------------------------------------------
+    # frames and measures
+    # ------------------------------------------------------------------------------------------
+    def frames(self):
+        """Palm centre, palm normal, fingertip pads (N, 4, 3), object pos/quat, from the true state."""
+        palm = self.body_q[:, self.palm_body]
+        palm_pos = palm[:, :3] + quat_rotate(palm[:, 3:], self.palm_offset.expand(self.num_envs, 3))
+        palm_normal = quat_rotate(palm[:, 3:], torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, 3))
+        tips = self.body_q[:, self.tip_bodies]  # (N, 4, 7)
+        tip_pos = tips[..., :3] + quat_rotate(tips[..., 3:], self.tip_offsets.expand(self.num_envs, 4, 3))
+        obj = self.body_q[:, self.scene.body["object"]]
+        return palm_pos, palm_normal, tip_pos, obj[:, :3], obj[:, 3:], palm
+
+    def success(self, obj_palm_dist: torch.Tensor, floor_contact: torch.Tensor) -> torch.Tensor:
+        """THE success test: the object has been in the hand (centre within hold_radius of the palm
+        centre, not touching the floor) on every one of the last hold_steps control steps."""
+        in_hand = (obj_palm_dist < self.cfg.hold_radius) & ~floor_contact & ~self.waiting
+        self.held_steps = torch.where(in_hand, self.held_steps + 1, torch.zeros_like(self.held_steps))
+        return self.held_steps >= self.hold_steps
+
+    # ------------------------------------------------------------------------------------------
+    # step internals
+    # ------------------------------------------------------------------------------------------
+    def _apply_actions(self, actions: torch.Tensor):
+        cfg, N = self.cfg, self.num_envs
+        self.act_hist[self.t % self.hist_len] = actions
+        idx = (self.t - self.act_latency) % self.hist_len
+        delayed = self.act_hist[idx, self.arange]
+        arm_step = delayed[:, :6] * self.joint_speed[:6] * cfg.arm_action_scale * self.control_dt
+        arm_target = self.target[:, :6] + arm_step
+        lo, hi = self.joint_lower, self.joint_upper
+        hand_goal = lo[6:] + 0.5 * (delayed[:, 6:] + 1.0) * (hi[6:] - lo[6:])
+        max_hand_step = self.joint_speed[6:] * self.control_dt
+        hand_target = self.target[:, 6:22] + (hand_goal - self.target[:, 6:22]).clamp(-max_hand_step, max_hand_step)
+        new_target = torch.cat([arm_target, hand_target], 1).clamp(lo, hi)
+        # a waiting world holds its start pose
+        self.target[:, :22] = torch.where(self.waiting.unsqueeze(-1), self.target[:, :22], new_target)
+
+    def _post_step(self, actions: torch.Tensor):
+        cfg, N = self.cfg, self.num_envs
+        palm_pos, palm_normal, tip_pos, obj_pos, obj_quat, palm = self.frames()
+        floor_force = self.contact_force[:, 0].norm(dim=-1)
+        floor_contact = floor_force > cfg.floor_contact_force
+        dist = (obj_pos - palm_pos).norm(dim=-1)
+        ok = self.success(dist, floor_contact)
+
+        # rewards from the true state
+        active = ~self.waiting
+        inner_f = self.contact_force[:, self.inner_cols]
+        inner_fric = self.contact_friction[:, self.inner_cols]
+        normal_f = inner_f - inner_fric
+        # the force on the object points into it: that is the contact normal the hand pushes along
+        normal_dir = normal_f / normal_f.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        contact_active = normal_f.norm(dim=-1) > 0.05
+        char_length = self.variant_bbox[self.variant].max(dim=-1).values.clamp_min(0.01)
+        terms = {
+            "alive": rewards.alive(active),
+            "episode_length": rewards.episode_length(self.episode_step.float() * active, self.max_episode_steps),
+            "torques": rewards.torques(self.actuator_force[:, :22]),
+            "palm_to_obj_perp": rewards.palm_to_obj_perp(palm_pos, palm_normal, obj_pos),
+            "action_rate": rewards.action_rate(actions, self.prev_action),
+            "outer_hand_contact": rewards.outer_hand_contact(self.contact_force[:, self.outer_cols]),
+            "fingertip_palm_norm": rewards.fingertip_palm_norm(tip_pos, palm_pos, dist, cfg.open_dist, cfg.grasp_radius),
+            "force_closure": rewards.force_closure(self.contact_pos[:, self.inner_cols], normal_dir, contact_active, obj_pos,
+                                                   cfg.mu_force_closure, cfg.torsional_mu, char_length,
+                                                   num_dirs=cfg.fc_num_dirs, refine_iters=cfg.fc_refine_iters,
+                                                   polish_iters=0 if cfg.fc_refine_iters == 0 else 6),
+            "fingertip_obj_dist": rewards.fingertip_obj_dist(tip_pos, obj_pos),
+            "obj_palm_dist": rewards.obj_palm_dist(palm_pos, obj_pos),
+        }
+        terms = {k: v * active for k, v in terms.items()}
+        reward, scaled = rewards.compute(terms)
+        for k, v in scaled.items():
+            self.episode_sums[k] += v
+        self.episode_sums["total"] += reward
+        self.prev_action = actions
+
+        # episode ends
+        far = (obj_pos.norm(dim=-1) > cfg.max_range) | (obj_pos[:, 0] < -1.0)
+        time_out = (self.episode_step >= self.flight_and_hold_steps) & active
+        finite = torch.isfinite(self.q).all(-1) & torch.isfinite(self.qd).all(-1)
+        blowup = ~finite | (self.qd.abs().amax(-1) > cfg.blowup_speed)
+        dropped = (floor_contact | far) & active
+        done = (dropped | time_out | blowup) & ~(self.waiting & ~blowup)
+        success = ok & done & ~blowup & ~dropped
+        info = {
+            "time_out": time_out & done,
+            "success": success,
+            "blowups": blowup.sum(),
+            "episode": {k: v.clone() for k, v in self.episode_sums.items()},
+            "object": self.variant_object[self.variant].clone(),
+            "scale": self.variant_scale[self.variant].clone(),
+            "mode": self.mode.clone(),
+            "overflow": (self.overflow[:N] & _CAPACITY_BITS).ne(0).sum(),
+        }
+        info["episode"]["length"] = self.episode_step.float()
+        self._update_curriculum(done & ~blowup, success, self.variant_object[self.variant])
+        self._begin_wait(done)
+        if self.t % self.cfg.refresh_every == 0:
+            self._refresh()
+        info["curriculum"] = self.curriculum()
+        obs = self._observe()
+        return obs, reward, done, info
+
+    def _update_curriculum(self, ended: torch.Tensor, success: torch.Tensor, obj: torch.Tensor):
+        """Running success rates of finished episodes; stages advance as thresholds are crossed.
+        Kept as device tensors between refreshes and folded into floats there (no sync per step)."""
+        if not hasattr(self, "_cur_n"):
+            self._cur_n = torch.zeros((), device=self.device)
+            self._cur_s = torch.zeros((), device=self.device)
+        unlocked = obj < self.objects_unlocked
+        self._cur_n += (ended & unlocked).sum()
+        self._cur_s += (success & unlocked).sum()
+
+    def _fold_curriculum(self):
+        n, s = int(self._cur_n.item()), float(self._cur_s.item())  # the refresh's one host sync
+        self._cur_n.zero_()
+        self._cur_s.zero_()
+        if n == 0:
+            return
+        cfg = self.cfg
+        rate = s / n
+        w = 1.0 - (1.0 - cfg.curriculum_ema) ** max(1, n / 64)
+        self.success_ema = (1 - w) * self.success_ema + w * rate
+        self.stage_episodes += n
+        self.total_episodes += n
+        if self.stage_episodes < cfg.curriculum_min_episodes:
+            return
+        if cfg.object_curriculum and self.objects_unlocked < len(self.objects) and self.success_ema > cfg.object_success_threshold:
+            self.objects_unlocked += 1
+            self.stage_episodes = 0
+            self.success_ema *= 0.8
+        elif cfg.throw_curriculum and self.throw_stage < 1.0 and self.success_ema > cfg.throw_success_threshold:
+            self.throw_stage = min(1.0, self.throw_stage + cfg.throw_stage_step)
+            self.stage_episodes = 0
+            self.success_ema *= 0.8
+
+    def _begin_wait(self, worlds: torch.Tensor):
+        """Worlds that ended: park the object far above, return the robot to its start pose, plan the
+        next toss; the throw starts at the next refresh."""
+        cfg, N, dev = self.cfg, self.num_envs, self.device
+        w = worlds.unsqueeze(-1)
+        for k in self.episode_sums:
+            self.episode_sums[k] = torch.where(worlds, torch.zeros_like(self.episode_sums[k]), self.episode_sums[k])
+        self.episode_step = torch.where(worlds, torch.zeros_like(self.episode_step), self.episode_step)
+        self.held_steps = torch.where(worlds, torch.zeros_like(self.held_steps), self.held_steps)
+        self.prev_action = torch.where(w, torch.zeros_like(self.prev_action), self.prev_action)
+        self.waiting = self.waiting | worlds
+
+        # next toss: object (curriculum), scale, mode, latencies, throw
+        if self.toss_list is None:
+            obj = torch.randint(0, self.objects_unlocked, (N,), device=dev, generator=self.gen)
+            scale_idx = torch.randint(0, self.num_scales, (N,), device=dev, generator=self.gen)
+            mode = (torch.rand(N, device=dev, generator=self.gen) < cfg.overhand_share).float()
+            start, vel, spin, target = self._sample_tosses(N)
+        else:
+            tl = self.toss_list
+            obj, scale_idx, mode = tl["object"][:N].to(dev), tl["scale_idx"][:N].to(dev), tl["mode"][:N].to(dev)
+            start, vel, spin, target = (tl[k][:N].to(dev) for k in ("start", "velocity", "spin", "target"))
+        variant = obj * self.num_scales + scale_idx
+        self.variant_request = torch.where(worlds, variant.int(), self.variant_request)
+        self.mode = torch.where(worlds, mode, self.mode)
+        self.toss_start = torch.where(w, start, self.toss_start)
+        self.toss_vel = torch.where(w, vel, self.toss_vel)
+        self.toss_spin = torch.where(w, spin, self.toss_spin)
+        self.toss_target = torch.where(w, target, self.toss_target)
+        lo, hi = cfg.obs_latency_steps
+        self.obs_latency = torch.where(worlds, torch.randint(lo, hi + 1, (N,), device=dev, generator=self.gen), self.obs_latency)
+        lo, hi = cfg.action_latency_steps
+        self.act_latency = torch.where(worlds, torch.randint(lo, hi + 1, (N,), device=dev, generator=self.gen), self.act_latency)
+
+        # robot back to its start pose (with start-pose noise), object parked 50 m up, at rest
+        home = torch.where(self.mode.unsqueeze(-1) > 0.5, torch.tensor(scene.ARM_HOME_OVERHAND, device=dev),
+                           torch.tensor(scene.ARM_HOME_UNDERHAND, device=dev))
+        noise_scale = 0.0 if self.toss_list is not None else cfg.noise_start_pose
+        robot_q = torch.cat([home, torch.zeros(N, 16, device=dev)], 1)
+        robot_q = (robot_q + noise_scale * torch.randn(N, 22, device=dev, generator=self.gen)).clamp(self.joint_lower, self.joint_upper)
+        parked = torch.tensor([0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 1.0], device=dev).expand(N, 7)
+        self.q[:, :22] = torch.where(w, robot_q, self.q[:, :22])
+        self.q[:, 22:29] = torch.where(w, parked, self.q[:, 22:29])
+        self.qd[:] = torch.where(w, torch.zeros_like(self.qd), self.qd)
+        self.target[:, :22] = torch.where(w, robot_q, self.target[:, :22])
+        self._reset_solver(worlds)
+
+    def _reset_solver(self, worlds: torch.Tensor):
+        mask = torch.cat([worlds, torch.zeros(1, dtype=torch.bool, device=self.device)])
+        ph = self.physics
+        ph.solver.reset(ph.state_0, world_mask=wp.from_torch(mask, dtype=wp.bool), flags=0)
+        newton.eval_fk(self.scene.model, ph.state_0.joint_q, ph.state_0.joint_qd, ph.state_0)
+
+    def _sample_tosses(self, n: int, candidates: int = 24):
+        """Ballistic throws through targets in the reach box, ranges widened by the throw curriculum.
+        Each world draws `candidates` flight times and keeps the first feasible one (speed and launch
+        angle in range); a world with none keeps a gentle lob straight into its target."""
+        cfg, dev, g = self.cfg, self.device, self.gen
+        s = self.throw_stage
+        u = lambda *shape: torch.rand(*shape, device=dev, generator=g)  # noqa: E731
+
+        def span(r, easy_frac):  # curriculum: the range opens from its easy end (a share of it) to all of it
+            lo, hi = r
+            return lo, lo + (hi - lo) * (easy_frac + (1 - easy_frac) * s)
+
+        def centred(r, easy_frac):  # curriculum: the range opens from its middle
+            lo, hi = r
+            mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * (easy_frac + (1 - easy_frac) * s)
+            return mid - half, mid + half
+
+        tx, ty, tz = centred(cfg.target_x, 0.3), centred(cfg.target_y, 0.2), centred(cfg.target_z, 0.3)
+        target = torch.stack([tx[0] + (tx[1] - tx[0]) * u(n), ty[0] + (ty[1] - ty[0]) * u(n), tz[0] + (tz[1] - tz[0]) * u(n)], -1)
+        d_lo, d_hi = span(cfg.start_distance, 0.2)
+        dist = d_lo + (d_hi - d_lo) * u(n)
+        az = math.radians(cfg.start_azimuth_deg) * (2 * u(n) - 1) * (0.3 + 0.7 * s)
+        h_lo, h_hi = centred(cfg.start_height, 0.3)
+        start = torch.stack([dist * torch.cos(az), dist * torch.sin(az), h_lo + (h_hi - h_lo) * u(n)], -1)
+        v_lo, v_hi = cfg.speed[0], span(cfg.speed, 0.3)[1]
+        gravity = self.gravity[:n]
+        flight = 0.1 + 1.4 * u(n, candidates)  # s
+        vel = solve_launch_velocity(start.unsqueeze(1), target.unsqueeze(1), gravity.unsqueeze(1), flight)
+        speed = vel.norm(dim=-1)
+        horiz = (vel[..., :2] * (target - start)[:, None, :2]).sum(-1) / (target - start)[:, None, :2].norm(dim=-1).clamp_min(1e-6)
+        angle = torch.rad2deg(torch.atan2(vel[..., 2], horiz))
+        ok = (speed >= v_lo) & (speed <= v_hi) & (angle >= cfg.launch_angle_deg[0]) & (angle <= cfg.launch_angle_deg[1])
+        first = torch.where(ok.any(1), ok.float().argmax(1), torch.zeros(n, dtype=torch.long, device=dev))
+        chosen = vel[torch.arange(n, device=dev), first]
+        # fallback: a lob from 0.6 m in front of the target, 0.5 m above it, 0.6 s flight
+        fb_start = target + torch.tensor([0.6, 0.0, 0.5], device=dev)
+        fb_vel = solve_launch_velocity(fb_start, target, gravity, torch.full((n,), 0.6, device=dev))
+        feasible = ok.any(1).unsqueeze(-1)
+        start = torch.where(feasible, start, fb_start)
+        chosen = torch.where(feasible, chosen, fb_vel)
+        axis = torch.nn.functional.normalize(torch.randn(n, 3, device=dev, generator=g), dim=-1)
+        rate = torch.deg2rad(cfg.spin_deg_s[0] + (cfg.spin_deg_s[1] - cfg.spin_deg_s[0]) * u(n))
+        return start, chosen, axis * rate.unsqueeze(-1), target
+
+    def _refresh(self, force: bool = False):
+        """Give every waiting world its object and randomised parameters, then launch its throw."""
+        if hasattr(self, "_cur_n"):
+            self._fold_curriculum()
+        waiting = self.waiting
+        if not force and not bool(waiting.any().item()):
+            return
+        cfg, N, dev, g = self.cfg, self.num_envs, self.device, self.gen
+        u = lambda *shape: torch.rand(*shape, device=dev, generator=g)  # noqa: E731
+        w = waiting
+        sel = torch.where(w, self.variant_request, torch.full_like(self.variant_request, -1))
+        model, solver = self.scene.model, self.physics.solver
+        flags = model.select_body_variants(wp.from_torch(sel, dtype=wp.int32), bodies=self.object_body_index)
+        self.variant = torch.where(w, self.variant_request.long(), self.variant)
+        # object mass and friction, robot masses, PD gains, gravity
+        ob = self.scene.body["object"]
+        replay = self.toss_list is not None  # replayed tosses run on the nominal parameters
+        span = lambda r, *shape: torch.ones(*shape, device=dev) if replay else r[0] + (r[1] - r[0]) * u(*shape)  # noqa: E731
+        mscale = span(cfg.object_mass_range, N)
+        mass = (self.variant_mass[self.variant] * mscale).clamp(max=cfg.object_mass_max)
+        ratio = mass / self.body_mass_view[:, ob].clamp_min(1e-9)
+        self.body_mass_view[:, ob] = torch.where(w, mass, self.body_mass_view[:, ob])
+        self.body_inv_mass_view[:, ob] = torch.where(w, 1.0 / mass, self.body_inv_mass_view[:, ob])
+        inertia = self.body_inertia_view[:, ob] * ratio.view(N, 1, 1)
+        self.body_inertia_view[:, ob] = torch.where(w.view(N, 1, 1), inertia, self.body_inertia_view[:, ob])
+        self.body_inv_inertia_view[:, ob] = torch.where(w.view(N, 1, 1), torch.linalg.inv(self.body_inertia_view[:, ob]), self.body_inv_inertia_view[:, ob])
+        self.obj_mass = torch.where(w, mass, self.obj_mass)
+        mu = torch.full((N,), scene.OBJECT_MU, device=dev) if replay else span(cfg.object_friction_range, N)
+        self.obj_mu = torch.where(w, mu, self.obj_mu)
+        rows = self.obj_shape_rows
+        self.shape_mu_view[rows.flatten()] = torch.where(w.unsqueeze(-1), mu.unsqueeze(-1).expand_as(rows), self.shape_mu_view[rows]).flatten()
+        rm = span(cfg.robot_mass_range, N)
+        self.robot_mass_scale = torch.where(w, rm, self.robot_mass_scale)
+        nr = self.nominal_robot_mass.shape[1]
+        self.body_mass_view[:, :nr] = torch.where(w.unsqueeze(-1), self.nominal_robot_mass * rm.unsqueeze(-1), self.body_mass_view[:, :nr])
+        self.body_inv_mass_view[:, :nr] = 1.0 / self.body_mass_view[:, :nr].clamp_min(1e-9)
+        ri = self.nominal_robot_inertia * self.robot_mass_scale.view(N, 1, 1, 1)
+        self.body_inertia_view[:, :nr] = ri
+        self.body_inv_inertia_view[:, :nr] = torch.linalg.inv(ri + 1e-12 * torch.eye(3, device=dev))
+        gains = span(cfg.pd_gain_range, N, 1)
+        self.ke_view[:] = torch.where(w.unsqueeze(-1), self.nominal_ke * gains, self.ke_view)
+        self.kd_view[:] = torch.where(w.unsqueeze(-1), self.nominal_kd * gains, self.kd_view)
+        if not replay:
+            grav = torch.tensor([0.0, 0.0, -9.81], device=dev) + cfg.gravity_noise * torch.randn(N, 3, device=dev, generator=g)
+            self.gravity = torch.where(w.unsqueeze(-1), grav, self.gravity)
+            # the toss was planned under the old gravity: re-solve its velocity under the new one
+            flight = self._flight_time(self.toss_start, self.toss_vel, self.toss_target)
+            self.toss_vel = torch.where(w.unsqueeze(-1), solve_launch_velocity(self.toss_start, self.toss_target, self.gravity, flight), self.toss_vel)
+        self.gravity_view[:N] = self.gravity
+        flags |= int(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
+                     | newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES | newton.ModelFlags.MODEL_PROPERTIES)
+        solver.notify_model_changed(flags)
+        # launch: object at its start pose with its throw velocity and spin
+        self.q[:, 22:25] = torch.where(w.unsqueeze(-1), self.toss_start, self.q[:, 22:25])
+        self.q[:, 25:29] = torch.where(w.unsqueeze(-1), torch.tensor([0.0, 0.0, 0.0, 1.0], device=dev).expand(N, 4), self.q[:, 25:29])
+        self.qd[:, 22:25] = torch.where(w.unsqueeze(-1), self.toss_vel, self.qd[:, 22:25])
+        self.qd[:, 25:28] = torch.where(w.unsqueeze(-1), self.toss_spin, self.qd[:, 25:28])
+        self.episode_step = torch.where(w, torch.zeros_like(self.episode_step), self.episode_step)
+        self.waiting = torch.zeros_like(self.waiting)
+        newton.eval_fk(model, self.physics.state_0.joint_q, self.physics.state_0.joint_qd, self.physics.state_0)
+
+    @staticmethod
+    def _flight_time(start, vel, target):
+        horiz = (target - start)[:, :2].norm(dim=-1)
+        vh = vel[:, :2].norm(dim=-1).clamp_min(1e-6)
+        return (horiz / vh).clamp(0.05, 3.0)
+
+    def _observe(self, fill_history: bool = False) -> dict:
+        cfg, N, dev, g = self.cfg, self.num_envs, self.device, self.gen
+        palm_pos, palm_normal, tip_pos, obj_pos, obj_quat, palm = self.frames()
+        thrown = (~self.waiting).float().unsqueeze(-1)
+        # while waiting, the object is represented by its planned start pose at rest
+        obj_pos_obs = torch.where(self.waiting.unsqueeze(-1), self.toss_start, obj_pos)
+        obj_vel = torch.where(self.waiting.unsqueeze(-1), torch.zeros_like(obj_pos), self.qd[:, 22:25])
+        obj_angvel = torch.where(self.waiting.unsqueeze(-1), torch.zeros_like(obj_pos), self.qd[:, 25:28])
+        q, qd = self.q[:, :22], self.qd[:, :22]
+        obj_bbox = self.variant_bbox[self.variant]
+
+        def proprio(q, qd, palm_pos, palm_quat):
+            return torch.cat([q, qd * 0.1, self.prev_action, palm_pos, palm_quat, self.mode.unsqueeze(-1)], -1)
+
+        def privileged(obj_pos, obj_quat, obj_vel, obj_angvel, palm_pos):
+            tip_dist = (tip_pos - obj_pos.unsqueeze(1)).norm(dim=-1)
+            return torch.cat([
+                obj_pos, obj_quat, obj_vel * 0.2, obj_angvel * 0.1, obj_pos - palm_pos, tip_dist,
+                self.gravity * 0.1, self.obs_latency.float().unsqueeze(-1) * self.control_dt * 5,
+                self.variant_scale[self.variant].unsqueeze(-1), self.obj_mu.unsqueeze(-1), self.obj_mass.unsqueeze(-1) * 5,
+                self.robot_mass_scale.unsqueeze(-1), obj_bbox * 10, thrown,
+                (self.episode_step.float() / self.max_episode_steps).unsqueeze(-1),
+            ], -1)
+
+        true_proprio = proprio(q, qd, palm_pos, palm[:, 3:])
+        critic = torch.cat([true_proprio, privileged(obj_pos_obs, obj_quat, obj_vel, obj_angvel, palm_pos)], -1)
+        # noisy, then delayed, copies for the policy
+        rn = lambda *s: torch.randn(*s, device=dev, generator=g)  # noqa: E731
+        rot_noise = quat_from_axis_angle(torch.nn.functional.normalize(rn(N, 3), dim=-1), cfg.noise_obj_rot * rn(N).abs())
+        noisy_proprio = proprio(q + cfg.noise_joint_pos * rn(N, 22), qd + cfg.noise_joint_vel * rn(N, 22),
+                                palm_pos + cfg.noise_ee_pos * rn(N, 3), palm[:, 3:])
+        noisy_priv = privileged(obj_pos_obs + cfg.noise_obj_pos * rn(N, 3), quat_mul(rot_noise, obj_quat),
+                                obj_vel + cfg.noise_obj_vel * rn(N, 3), obj_angvel + cfg.noise_obj_angvel * rn(N, 3), palm_pos)
+        slot = self.t % self.hist_len
+        policy_now = torch.cat([noisy_proprio, noisy_priv], -1)
+        if fill_history:
+            self.obs_hist["policy"][:] = policy_now
+            self.obs_hist["proprio"][:] = noisy_proprio
+        self.obs_hist["policy"][slot] = policy_now
+        self.obs_hist["proprio"][slot] = noisy_proprio
+        idx = (self.t - self.obs_latency) % self.hist_len
+        return {
+            "policy": self.obs_hist["policy"][idx, self.arange],
+            "proprio": self.obs_hist["proprio"][idx, self.arange],
+            "critic": critic,
+        }
+
+    def _join(self):
+        if self.stream is not None:
+            torch.cuda.current_stream(self.device).wait_stream(self.stream)
+
+
+# MuJoCo-Warp capacity bits (nefc/njmax, nconmax, broadphase) and Newton's contact-pipeline bits;
+# the line-search iteration warning is a quality, not a capacity, flag and is left out
+_CAPACITY_BITS = int(newton.solvers.SolverMuJoCo.OverflowBits.CONTACT_PIPELINE | newton.solvers.SolverMuJoCo.OverflowBits.SOLVER_NCONMAX) | 0x3
+
+
+class _NullCtx:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+class _StreamCtx:
+    """Runs torch and Warp work of the env on one CUDA stream, so that Warp can capture graphs."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def __enter__(self):
+        self.torch_ctx = torch.cuda.stream(self.stream)
+        self.torch_ctx.__enter__()
+        self.wp_ctx = wp.ScopedStream(wp.stream_from_torch(self.stream))
+        self.wp_ctx.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self.wp_ctx.__exit__(*exc)
+        self.torch_ctx.__exit__(*exc)
+        return False
+
+
+# ----------------------------------------------------------------------------------------------
+# benchmark tosses
+# ----------------------------------------------------------------------------------------------
+BENCHMARK_TOSSES = os.path.join(ROOT, "assets", "benchmark_tosses.json")
+
+
+def load_tosses(path: str, object_names: list[str], scales) -> dict:
+    """Read a toss list (JSON) into tensors; objects by name, scales snapped to the env's bins."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"toss file not found: {path}")
+    with open(path) as f:
+        tosses = json.load(f)["tosses"]
+    out = {k: [] for k in ("object", "scale_idx", "mode", "start", "velocity", "spin", "target")}
+    for i, t in enumerate(tosses):
+        if t["object"] not in object_names:
+            raise ValueError(f"{path}: toss {i} names object {t['object']!r}, not in this env's objects {object_names}")
+        out["object"].append(object_names.index(t["object"]))
+        out["scale_idx"].append(int(np.argmin([abs(s - t["scale"]) for s in scales])))
+        out["mode"].append(1.0 if t["mode"] == "overhand" else 0.0)
+        for k in ("start", "velocity", "spin", "target"):
+            out[k].append(t[k])
+    return {k: torch.tensor(v) for k, v in out.items()}
+
+
+def make_benchmark_tosses(path: str = BENCHMARK_TOSSES, count: int = 25, seed: int = 2024) -> None:
+    """Draw the fixed benchmark tosses once (full throw ranges, training objects) and write them."""
+    cfg = CatchEnvCfg(throw_stage_start=1.0, throw_curriculum=False, object_curriculum=False, seed=seed)
+    objects, _ = scene.load_objects(cfg.manifest, "train")
+    # the sampler only needs the throw-range part of the env: run it on a bare instance
+    env = CatchEnv.__new__(CatchEnv)
+    env.cfg, env.device = cfg, torch.device("cpu")
+    env.gen = torch.Generator().manual_seed(seed)
+    env.throw_stage = 1.0
+    env.gravity = torch.tensor([0.0, 0.0, -9.81]).repeat(count, 1)
+    start, vel, spin, target = env._sample_tosses(count)
+    obj = torch.randint(0, len(objects), (count,), generator=env.gen)
+    scale = torch.tensor(cfg.object_scales)[torch.randint(0, len(cfg.object_scales), (count,), generator=env.gen)]
+    mode = torch.rand(count, generator=env.gen) < cfg.overhand_share
+    r = lambda v: [round(float(x), 5) for x in v]  # noqa: E731
+    tosses = [{"object": objects[int(obj[i])]["name"], "scale": round(float(scale[i]), 3),
+               "mode": "overhand" if mode[i] else "underhand", "start": r(start[i]), "velocity": r(vel[i]),
+               "spin": r(spin[i]), "target": r(target[i]), "speed": round(float(vel[i].norm()), 3)} for i in range(count)]
+    with open(path, "w") as f:
+        json.dump({"seed": seed, "note": "drawn once by env.make_benchmark_tosses(); replayed world by world",
+                   "tosses": tosses}, f, indent=1)
+
+
+# ----------------------------------------------------------------------------------------------
+# benchmark
+# ----------------------------------------------------------------------------------------------
+def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | None = None) -> dict:
+    """env-steps/s of CatchEnv.step with uniformly random actions, contacts on."""
+    t0 = time.perf_counter()
+    env = CatchEnv(num_envs, device, cfg)
+    env.reset()
+    build_s = time.perf_counter() - t0
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    for _ in range(20):
+        env.step(torch.rand(num_envs, env.num_actions, device=env.device, generator=gen) * 2 - 1)
+    if env.device.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    dones, blowups = 0, 0
+    done_acc = torch.zeros((), device=env.device)
+    for _ in range(steps):
+        _, _, done, info = env.step(torch.rand(num_envs, env.num_actions, device=env.device, generator=gen) * 2 - 1)
+        done_acc += done.sum()
+    if env.device.type == "cuda":
+        torch.cuda.synchronize()
+    elapsed = time.perf_counter() - t0
+    mem = torch.cuda.max_memory_allocated() / 2**30 if env.device.type == "cuda" else float("nan")
+    free, total = torch.cuda.mem_get_info() if env.device.type == "cuda" else (0, 0)
+    return {"worlds": num_envs, "env_steps_per_s": round(steps * num_envs / elapsed), "ms_per_step": round(1000 * elapsed / steps, 2),
+            "build_s": round(build_s, 1), "gpu_mem_used_gb": round((total - free) / 2**30, 2), "torch_peak_gb": round(mem, 2),
+            "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--bench", action="store_true")
+    parser.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 8192])
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--make-benchmark-tosses", action="store_true")
+    args = parser.parse_args()
+    if args.make_benchmark_tosses:
+        make_benchmark_tosses()
+        print("wrote", BENCHMARK_TOSSES)
+    if args.bench:
+        for n in args.worlds:
+            print(json.dumps(benchmark(n, args.device, args.steps)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
