@@ -2,9 +2,10 @@
 
 Run (GPU machine, the paper's set-up, 30-minute budget):
     python train_teacher.py --name teacher_v1
-Two 10-minute device commands making one 20-minute run (the budget counts the resumed wall time):
-    python train_teacher.py --name teacher_v1 --max-minutes 20      # stops after about 10 min, at the device limit
-    python train_teacher.py --resume runs/teacher_v1/checkpoint.pt  # continues counters, curves, curricula and RNG
+Two commands of under 10 minutes making one 19-minute run (--max-minutes is the whole run's budget, resumed
+time included; the loop stops before an update that would overrun it):
+    python train_teacher.py --name teacher_v1 --max-minutes 9.5
+    python train_teacher.py --resume runs/teacher_v1/checkpoint.pt --max-minutes 19   # counters, curves, curricula, RNG
 CPU smoke run (switches to 16 worlds and a short horizon by itself when there is no CUDA):
     python train_teacher.py --max-updates 3 --bench-every 0
 Every option: python train_teacher.py --help. On --resume the saved config is the default and flags override it.
@@ -123,11 +124,10 @@ def seed_everything(seed: int) -> None:
 # Environment and agent
 
 
-def make_env(cfg: TeacherCfg, num_envs: int | None = None, toss_file: str | None = None):
-    """The paper's CatchEnv (cfg=None), or its benchmark variant replaying the fixed tosses of toss_file."""
+def make_env(cfg: TeacherCfg):
+    """The paper's set-up (CatchEnvCfg defaults) with cfg.num_envs worlds, its RNG seeded by --seed."""
     from env import CatchEnv, CatchEnvCfg  # imported here so this file imports (and its tests run) without Newton
-    env_cfg = None if toss_file is None else dataclasses.replace(CatchEnvCfg(), toss_file=toss_file)
-    return CatchEnv(num_envs or cfg.num_envs, device=cfg.device, cfg=env_cfg)
+    return CatchEnv(cfg.num_envs, device=cfg.device, cfg=CatchEnvCfg(seed=cfg.seed))
 
 
 def make_bench_env(cfg: TeacherCfg, env):
@@ -204,7 +204,8 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
     ep_return, ep_length = cursor["ep_return"], cursor["ep_length"]
     dev = ep_return.device
     zero = lambda: torch.zeros((), device=dev)
-    stats = {"episodes": zero(), "successes": zero(), "return_sum": zero(), "length_sum": zero(), "blowups": zero()}
+    stats = {"episodes": zero(), "successes": zero(), "return_sum": zero(), "length_sum": zero(), "blowups": zero(),
+             "overflows": zero()}
     episode_sums: dict[str, torch.Tensor] = {}
     info = {}
     for t in range(cfg.horizon):
@@ -233,6 +234,8 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
         stats["return_sum"] += torch.where(done, ep_return, 0.0).sum()
         stats["length_sum"] += torch.where(done, ep_length, 0.0).sum()
         stats["blowups"] += info["blowups"]
+        if "overflow" in info:
+            stats["overflows"] += info["overflow"]
         for k, v in info["episode"].items():
             episode_sums[k] = episode_sums.get(k, zero()) + torch.where(done, v.float(), 0.0).sum()
         ep_return.masked_fill_(done, 0.0)
@@ -464,17 +467,16 @@ def write_run_info(run_dir: str, cfg: TeacherCfg) -> None:
 
 class CsvLog:
     """progress.csv, one row per update. New keys rewrite the file with a wider header (rare: benchmark and
-    curriculum keys are present from the first row on), so no column is silently dropped."""
+    curriculum keys are present from the first row on), so no column is silently dropped. Rows read back on resume
+    stay the strings they were, so rewriting does not reformat them."""
 
     def __init__(self, path: str, keep_until_update: int | None = None):
         self.path = path
         self.rows: list[dict] = []
         if keep_until_update is not None and os.path.isfile(path):
             with open(path, newline="") as f:
-                self.rows = [{k: float(v) if v not in ("", None) else math.nan for k, v in r.items()}
-                             for r in csv.DictReader(f)]
-            # rows logged after the checkpoint we resume from belong to a lost future: drop them
-            self.rows = [r for r in self.rows if r.get("update", 0) <= keep_until_update]
+                # rows logged after the checkpoint we resume from belong to a lost future: drop them
+                self.rows = [r for r in csv.DictReader(f) if float(r["update"]) <= keep_until_update]
         self.fields = list(dict.fromkeys(k for r in self.rows for k in r))
         self._rewrite()
 
@@ -502,10 +504,10 @@ def plot_learning_curves(rows: list[dict], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    col = lambda k: np.array([r.get(k, math.nan) for r in rows], dtype=float)
-    steps, hours = col("env_steps") / 1e6, col("wall_s") / 60.0
+    col = lambda k: np.array([float(r.get(k) or math.nan) for r in rows], dtype=float)  # CSV strings or numbers
+    steps, minutes = col("env_steps") / 1e6, col("wall_s") / 60.0
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharey="col")
-    for row_axes, x, xlabel in ((axes[0], steps, "env steps (M)"), (axes[1], hours, "wall time (min)")):
+    for row_axes, x, xlabel in ((axes[0], steps, "env steps (M)"), (axes[1], minutes, "wall time (min)")):
         ax = row_axes[0]
         ax.plot(x, col("success_rate"), lw=1, label="training episodes")
         bench = col("benchmark/success_rate")
@@ -542,7 +544,8 @@ def log_row(counters: dict, rollout_stats: dict, update_stats: dict, optimizer, 
     for k, v in rollout_stats["curriculum"].items():
         device_part[f"curriculum/{k}"] = torch.as_tensor(v, dtype=torch.float32, device=episodes.device).mean()
     device_part.update(update_stats)
-    device_part["perf/blowups"] = rollout_stats["blowups"]
+    device_part["perf/blowups"] = rollout_stats["blowups"]  # worlds reset because their physics went non-finite
+    device_part["perf/solver_overflows"] = rollout_stats["overflows"]  # world-steps past njmax/nconmax (env info)
     keys = list(device_part)
     values = torch.stack([v.detach().float().reshape(()) for v in device_part.values()]).tolist()  # the one copy
     row = {"update": counters["update"], "env_steps": counters["env_steps"], "wall_s": counters["wall_s"]}

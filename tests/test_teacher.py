@@ -25,9 +25,9 @@ from models import (ActorCritic, ActorCriticCfg, CheckpointError, capture_rng_st
 
 # ======================================================================================================================
 # EASY TASK. The CatchEnvCfg overrides every test here trains on. ENV AUTHOR: this is the one place to edit
-# (field names and values of env.CatchEnvCfg), e.g. slow throws aimed at the open palm, a short episode, no
-# domain randomisation. Unknown field names fail the `tiny_env` fixture loudly rather than being ignored.
-EASY_TASK_OVERRIDES: dict = {}
+# (field names and values of env.CatchEnvCfg). Unknown field names fail the `tiny_env` fixture loudly rather than
+# being ignored. Now: one object size, the ball only, throws at the curriculum's easiest stage (its default start).
+EASY_TASK_OVERRIDES: dict = {"object_scales": (1.0,), "objects_start": 1, "throw_stage_start": 0.0}
 TINY_NUM_ENVS = 4
 # ======================================================================================================================
 
