@@ -107,7 +107,7 @@ class ActorCriticCfg:
     init_log_std: float = 0.0  # log sigma at init, actions in [-1, 1]; rl_games sigma_init const 0 (sigma = 1)
     log_std_min: float = -5.0  # clamp: keeps the Gaussian from collapsing to a numerically singular one
     log_std_max: float = 1.0  # clamp: sigma > e is pure noise once actions are clipped to [-1, 1]
-    normalize_obs: bool = True  # running obs normalisation; rl_games normalize_input (CleanRL lacks it, scores 4.5x less)
+    normalize_obs: bool = True  # running obs normalisation; rl_games normalize_input (CleanRL lacks it: 4.5x worse)
     normalize_value: bool = True  # value head predicts normalised returns; rl_games normalize_value
     obs_clip: float = 5.0  # clip of normalised obs, in standard deviations; rl_games
 
@@ -259,8 +259,9 @@ class ActorCritic(nn.Module):
         self.critic_keys = ("critic",) if cfg.asymmetric_critic else ("policy",)
         if normalized_keys is None:
             normalized_keys = tuple(dict.fromkeys(self.actor_keys + self.critic_keys))
-        self.obs_normalizers = nn.ModuleDict(
-            {k: RunningMeanStd(self.obs_dims[k], clip=cfg.obs_clip) for k in normalized_keys} if cfg.normalize_obs else {})
+        normalized_keys = normalized_keys if cfg.normalize_obs else ()
+        self.obs_normalizers = nn.ModuleDict({k: RunningMeanStd(self.obs_dims[k], clip=cfg.obs_clip)
+                                              for k in normalized_keys})
 
         actor_encoder = actor_encoder or ConcatEncoder(self.actor_keys, self.obs_dims)
         critic_encoder = critic_encoder or ConcatEncoder(self.critic_keys, self.obs_dims)

@@ -62,7 +62,7 @@ class TeacherCfg:
     lam: float = 0.95  # GAE lambda; rl_games tau / rsl_rl 0.95
     clip: float = 0.2  # PPO ratio clip epsilon; rl_games e_clip 0.2
     value_clip: float | None = 0.2  # clip of the value change in normalised units (rl_games clip_value); None: off
-    value_coef: float = 1.0  # weight of 0.5*(V-R)^2; rsl_rl 1.0 (separate actor/critic nets, so it mainly shifts grad clipping)
+    value_coef: float = 1.0  # weight of 0.5*(V-R)^2; rsl_rl 1.0 (separate nets: it mostly shifts the grad clip)
     entropy_coef: float = 0.0  # entropy bonus; rl_games LEAP/AllegroHand 0.0 (sigma is learned); rsl_rl 0.005
     bounds_loss_coef: float = 1e-4  # penalty on action means beyond +-bounds_soft_limit; rl_games bounds_loss_coef 1e-4
     bounds_soft_limit: float = 1.1  # rl_games soft_bound 1.1 (actions are clipped to [-1, 1] anyway)
@@ -171,8 +171,7 @@ def make_rollout_buffer(cfg: TeacherCfg, env, agent: ActorCritic) -> dict:
         "dones": torch.zeros(T, N, dtype=torch.bool, device=dev),  # episode ended at step t (terminal or time-out)
         "time_outs": torch.zeros(T, N, dtype=torch.bool, device=dev),
         "last_value": torch.zeros(N, device=dev),  # V(s_T) for the bootstrap
-        "advantages": torch.zeros(T, N, device=dev),
-        "returns": torch.zeros(T, N, device=dev),
+        # "advantages", "returns": (T, N), set from compute_gae() before ppo_update()
     }
 
 

@@ -7,7 +7,6 @@ import csv
 import dataclasses
 import math
 import os
-import pickle
 import random
 import sys
 from pathlib import Path
@@ -127,8 +126,9 @@ def test_evaluate_zeroes_state_at_episode_starts_inside_a_sequence(tiny_env, tmp
     tight = dict(rtol=1e-5, atol=1e-6)
     for world, t0 in ((0, 3), (2, 5), (0, 6)):  # from a start on: as if the sequence began there from zero
         t1 = 6 if (world, t0) == (0, 3) else T
-        sub = agent.evaluate({k: v[t0:t1, world:world + 1] for k, v in obs.items()},
-                             agent.initial_hidden(1), starts[t0:t1, world:world + 1], buf["actions"][t0:t1, world:world + 1])
+        rows = (slice(t0, t1), slice(world, world + 1))
+        sub = agent.evaluate({k: v[rows] for k, v in obs.items()}, agent.initial_hidden(1), starts[rows],
+                             buf["actions"][rows])
         assert torch.allclose(full.log_prob[t0:t1, world], sub.log_prob[:, 0], **tight)
         assert torch.allclose(full.value[t0:t1, world], sub.value[:, 0], **tight)
     no_starts = agent.evaluate(obs, h0, torch.zeros_like(starts), buf["actions"])
