@@ -69,6 +69,7 @@ class CatchEnvCfg:
     speed: tuple = (0.5, 9.0)  # m/s launch speed (paper)
     launch_angle_deg: tuple = (0.0, 150.0)  # deg, elevation of the launch velocity (paper)
     spin_deg_s: tuple = (0.0, 40.0)  # deg/s about a random axis (paper)
+    max_apex: float = 2.5  # m, highest point of a throw (ours: keeps lobs indoors and inside max_range)
     toss_file: str | None = None  # JSON list of tosses to replay world by world (assets/benchmark_tosses.json)
     overhand_share: float = 0.5  # share of overhand (palm-down start) throws; the rest underhand
     # --- curricula
@@ -400,6 +401,38 @@ class CatchEnv:
         obj = self.body_q[:, self.scene.body["object"]]
         return palm_pos, palm_normal, tip_pos, obj[:, :3], obj[:, 3:], palm
 
+    def reward_terms(self, actions: torch.Tensor, frames=None, obj_palm_dist=None) -> dict:
+        """Raw (unscaled) Table I terms from the true state, zero for waiting worlds."""
+        cfg = self.cfg
+        if frames is None:
+            palm_pos, palm_normal, tip_pos, obj_pos, _, _ = self.frames()
+        else:
+            palm_pos, palm_normal, tip_pos, obj_pos = frames
+        dist = (obj_pos - palm_pos).norm(dim=-1) if obj_palm_dist is None else obj_palm_dist
+        active = ~self.waiting
+        inner_f = self.contact_force[:, self.inner_cols]
+        normal_f = inner_f - self.contact_friction[:, self.inner_cols]
+        # the force on the object points into it: that is the contact normal the hand pushes along
+        normal_dir = normal_f / normal_f.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        contact_active = normal_f.norm(dim=-1) > 0.05
+        char_length = self.variant_bbox[self.variant].max(dim=-1).values.clamp_min(0.01)
+        terms = {
+            "alive": rewards.alive(active),
+            "episode_length": rewards.episode_length(self.episode_step.float() * active, self.flight_and_hold_steps),
+            "torques": rewards.torques(self.actuator_force[:, :22]),
+            "palm_to_obj_perp": rewards.palm_to_obj_perp(palm_pos, palm_normal, obj_pos),
+            "action_rate": rewards.action_rate(actions, self.prev_action),
+            "outer_hand_contact": rewards.outer_hand_contact(self.contact_force[:, self.outer_cols]),
+            "fingertip_palm_norm": rewards.fingertip_palm_norm(tip_pos, palm_pos, dist, cfg.open_dist, cfg.grasp_radius),
+            "force_closure": rewards.force_closure(self.contact_pos[:, self.inner_cols], normal_dir, contact_active, obj_pos,
+                                                   cfg.mu_force_closure, cfg.torsional_mu, char_length,
+                                                   num_dirs=cfg.fc_num_dirs, refine_iters=cfg.fc_refine_iters,
+                                                   polish_iters=0 if cfg.fc_refine_iters == 0 else 6),
+            "fingertip_obj_dist": rewards.fingertip_obj_dist(tip_pos, obj_pos),
+            "obj_palm_dist": rewards.obj_palm_dist(palm_pos, obj_pos),
+        }
+        return {k: v * active for k, v in terms.items()}
+
     def success(self, obj_palm_dist: torch.Tensor, floor_contact: torch.Tensor) -> torch.Tensor:
         """THE success test: the object has been in the hand (centre within hold_radius of the palm
         centre, not touching the floor) on every one of the last hold_steps control steps."""
@@ -428,36 +461,16 @@ class CatchEnv:
     def _post_step(self, actions: torch.Tensor):
         cfg, N = self.cfg, self.num_envs
         palm_pos, palm_normal, tip_pos, obj_pos, obj_quat, palm = self.frames()
+        # the sensor reports the last substep only, so a quick bounce can slip past it: an object whose
+        # centre is lower than its smallest half-size (+1 cm) is on the floor too
         floor_force = self.contact_force[:, 0].norm(dim=-1)
-        floor_contact = floor_force > cfg.floor_contact_force
+        low = obj_pos[:, 2] < self.variant_bbox[self.variant].min(dim=-1).values + 0.01
+        floor_contact = (floor_force > cfg.floor_contact_force) | low
         dist = (obj_pos - palm_pos).norm(dim=-1)
         ok = self.success(dist, floor_contact)
 
-        # rewards from the true state
+        terms = self.reward_terms(actions, (palm_pos, palm_normal, tip_pos, obj_pos), dist)
         active = ~self.waiting
-        inner_f = self.contact_force[:, self.inner_cols]
-        inner_fric = self.contact_friction[:, self.inner_cols]
-        normal_f = inner_f - inner_fric
-        # the force on the object points into it: that is the contact normal the hand pushes along
-        normal_dir = normal_f / normal_f.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-        contact_active = normal_f.norm(dim=-1) > 0.05
-        char_length = self.variant_bbox[self.variant].max(dim=-1).values.clamp_min(0.01)
-        terms = {
-            "alive": rewards.alive(active),
-            "episode_length": rewards.episode_length(self.episode_step.float() * active, self.max_episode_steps),
-            "torques": rewards.torques(self.actuator_force[:, :22]),
-            "palm_to_obj_perp": rewards.palm_to_obj_perp(palm_pos, palm_normal, obj_pos),
-            "action_rate": rewards.action_rate(actions, self.prev_action),
-            "outer_hand_contact": rewards.outer_hand_contact(self.contact_force[:, self.outer_cols]),
-            "fingertip_palm_norm": rewards.fingertip_palm_norm(tip_pos, palm_pos, dist, cfg.open_dist, cfg.grasp_radius),
-            "force_closure": rewards.force_closure(self.contact_pos[:, self.inner_cols], normal_dir, contact_active, obj_pos,
-                                                   cfg.mu_force_closure, cfg.torsional_mu, char_length,
-                                                   num_dirs=cfg.fc_num_dirs, refine_iters=cfg.fc_refine_iters,
-                                                   polish_iters=0 if cfg.fc_refine_iters == 0 else 6),
-            "fingertip_obj_dist": rewards.fingertip_obj_dist(tip_pos, obj_pos),
-            "obj_palm_dist": rewards.obj_palm_dist(palm_pos, obj_pos),
-        }
-        terms = {k: v * active for k, v in terms.items()}
         reward, scaled = rewards.compute(terms)
         for k, v in scaled.items():
             self.episode_sums[k] += v
@@ -608,7 +621,9 @@ class CatchEnv:
         speed = vel.norm(dim=-1)
         horiz = (vel[..., :2] * (target - start)[:, None, :2]).sum(-1) / (target - start)[:, None, :2].norm(dim=-1).clamp_min(1e-6)
         angle = torch.rad2deg(torch.atan2(vel[..., 2], horiz))
+        apex = start[:, None, 2] + vel[..., 2].clamp_min(0) ** 2 / (2 * gravity[:, None, 2].abs())
         ok = (speed >= v_lo) & (speed <= v_hi) & (angle >= cfg.launch_angle_deg[0]) & (angle <= cfg.launch_angle_deg[1])
+        ok &= apex <= cfg.max_apex
         first = torch.where(ok.any(1), ok.float().argmax(1), torch.zeros(n, dtype=torch.long, device=dev))
         chosen = vel[torch.arange(n, device=dev), first]
         # fallback: a lob from 0.6 m in front of the target, 0.5 m above it, 0.6 s flight
@@ -676,7 +691,10 @@ class CatchEnv:
         # launch: object at its start pose with its throw velocity and spin
         self.q[:, 22:25] = torch.where(w.unsqueeze(-1), self.toss_start, self.q[:, 22:25])
         self.q[:, 25:29] = torch.where(w.unsqueeze(-1), torch.tensor([0.0, 0.0, 0.0, 1.0], device=dev).expand(N, 4), self.q[:, 25:29])
-        self.qd[:, 22:25] = torch.where(w.unsqueeze(-1), self.toss_vel, self.qd[:, 22:25])
+        # the solver's semi-implicit Euler steps drift by g dt t / 2 from the true parabola: starting
+        # half a step's gravity "late" cancels it, so the simulated path passes through the target
+        launch_vel = self.toss_vel - 0.5 * self.gravity * self.cfg.physics_dt
+        self.qd[:, 22:25] = torch.where(w.unsqueeze(-1), launch_vel, self.qd[:, 22:25])
         self.qd[:, 25:28] = torch.where(w.unsqueeze(-1), self.toss_spin, self.qd[:, 25:28])
         self.episode_step = torch.where(w, torch.zeros_like(self.episode_step), self.episode_step)
         self.waiting = torch.zeros_like(self.waiting)

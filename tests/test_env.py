@@ -1,0 +1,270 @@
+"""CatchEnv on the real simulator (CPU, a few worlds): throws, catches, rewards, latency, robustness.
+
+Most tests share one 8-world env built from a user's own two-object manifest (a ball and a box in
+a temporary folder), which also shows that such a manifest works like the project's own.
+"""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+import scene
+
+NUM_WORLDS = 8
+
+
+def write_user_manifest(folder):
+    """A user's manifest: a 6.5 cm ball and a box, primitives only, in its own folder."""
+    ball_r, box = 0.0325, (0.03, 0.035, 0.04)
+    ball_m = 1100 * 4 / 3 * math.pi * ball_r**3
+    box_m = 700 * 8 * box[0] * box[1] * box[2]
+    objects = [
+        {"name": "my_ball", "split": "train", "category": "ball", "visual_mesh": "ball.obj",
+         "collision": [{"type": "sphere", "radius": ball_r, "pos": [0, 0, 0], "quat": [0, 0, 0, 1]}],
+         "mass": ball_m, "com": [0, 0, 0], "inertia": (np.eye(3) * 0.4 * ball_m * ball_r**2).tolist(),
+         "bbox": [ball_r] * 3, "density": 1100, "volume": 4 / 3 * math.pi * ball_r**3, "max_extent": 2 * ball_r},
+        {"name": "my_box", "split": "train", "category": "cuboid", "visual_mesh": "box.obj",
+         "collision": [{"type": "box", "half_extents": list(box), "pos": [0, 0, 0], "quat": [0, 0, 0, 1]}],
+         "mass": box_m, "com": [0, 0, 0],
+         "inertia": np.diag([box_m * (box[1]**2 + box[2]**2) / 3, box_m * (box[0]**2 + box[2]**2) / 3,
+                             box_m * (box[0]**2 + box[1]**2) / 3]).tolist(),
+         "bbox": list(box), "density": 700, "volume": 8 * box[0] * box[1] * box[2], "max_extent": 2 * max(box)},
+    ]
+    import trimesh
+
+    trimesh.creation.icosphere(subdivisions=2, radius=ball_r).export(folder / "ball.obj")
+    trimesh.creation.box(extents=[2 * b for b in box]).export(folder / "box.obj")
+    path = folder / "manifest.json"
+    path.write_text(json.dumps({"objects": objects, "units": "SI", "frame": "origin at the bbox centre"}))
+    return str(path)
+
+
+@pytest.fixture(scope="session")
+def catch_env(tmp_path_factory):
+    from env import CatchEnv, CatchEnvCfg
+
+    manifest = write_user_manifest(tmp_path_factory.mktemp("user_objects"))
+    cfg = CatchEnvCfg(manifest=manifest, object_scales=(1.0,), seed=1)
+    env = CatchEnv(NUM_WORLDS, "cpu", cfg)
+    env.reset()
+    return env
+
+
+def hand_action(env, hand_q):
+    lo, hi = env.joint_lower[6:], env.joint_upper[6:]
+    return 2 * (torch.as_tensor(hand_q, dtype=torch.float32) - lo) / (hi - lo) - 1
+
+
+def run_episode(env, policy, max_steps=None):
+    """Step until every world has finished one episode; returns each world's first outcome."""
+    outcome = torch.full((env.num_envs,), -1)
+    for _ in range(max_steps or env.max_episode_steps + 2 * env.cfg.refresh_every):
+        _, _, done, info = env.step(policy(env))
+        first = done & (outcome < 0)
+        outcome[first] = info["success"][first].long()
+        if (outcome >= 0).all():
+            break
+    return outcome
+
+
+def palm_tosses(env, speed_flight_s=0.45):
+    """Slow underhand lobs of the ball straight into each world's palm (as a toss list)."""
+    palm_pos, *_ = env.frames()
+    tosses = []
+    target = palm_pos[0] + torch.tensor([0.0, 0.0, 0.06])
+    start = target + torch.tensor([0.45, 0.0, 0.25])
+    g = torch.tensor([0.0, 0.0, -9.81])
+    vel = (target - start - 0.5 * g * speed_flight_s**2) / speed_flight_s
+    for _ in range(env.num_envs):
+        tosses.append({"object": "my_ball", "scale": 1.0, "mode": "underhand", "start": start.tolist(),
+                       "velocity": vel.tolist(), "spin": [0, 0, 0], "target": target.tolist()})
+    return tosses
+
+
+def use_tosses(env, tosses, tmp_path):
+    from env import load_tosses
+
+    path = tmp_path / "tosses.json"
+    path.write_text(json.dumps({"tosses": tosses}))
+    env.toss_list = load_tosses(str(path), env.object_names, env.cfg.object_scales)
+
+
+@pytest.fixture
+def replay(catch_env, tmp_path):
+    """Put the env in replay mode for one test, without noise or random start poses."""
+    env = catch_env
+    saved = dataclasses.replace(env.cfg)
+    yield lambda tosses: use_tosses(env, tosses, tmp_path)
+    env.toss_list = None
+    env.cfg = saved
+
+
+def test_throws_pass_within_2cm_of_their_target(catch_env, monkeypatch):
+    env = catch_env
+    # the robot as far out of the way as it goes: the hand and forearm behind the base. Its base,
+    # shoulder and upper arm still stand beside the reach box; throws they deflect are left out.
+    away = (math.pi, -1.2, -0.3, 0.0, 0.0, 0.0)
+    monkeypatch.setattr(scene, "ARM_HOME_UNDERHAND", away)
+    monkeypatch.setattr(scene, "ARM_HOME_OVERHAND", away)
+    monkeypatch.setattr(env, "throw_stage", 1.0)
+    monkeypatch.setattr(env.cfg, "gravity_noise", 0.0)
+    misses, total, grazed = [], 0, 0
+    for _ in range(8):  # 8 rounds of 8 worlds: 64 throws over the full ranges
+        env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+        env._refresh(force=True)
+        target = env.toss_target.clone()
+        start_speed = env.toss_vel.norm(dim=-1)
+        assert ((start_speed >= env.cfg.speed[0] - 1e-4) & (start_speed <= env.cfg.speed[1] + 1e-4)).all()
+        prev = env.body_q[:, env.scene.body["object"], :3].clone()
+        prev_vel = env.qd[:, 22:25].clone()
+        # steps until the ballistic path reaches its target
+        arrival = (target - env.toss_start)[:, :2].norm(dim=-1) / env.toss_vel[:, :2].norm(dim=-1) / env.control_dt
+        steps = 0
+        closest = torch.full((env.num_envs,), float("inf"))
+        flying = torch.ones(env.num_envs, dtype=torch.bool)
+        touched = torch.zeros(env.num_envs, dtype=torch.bool)
+        for _ in range(90):
+            _, _, done, _ = env.step(torch.zeros(env.num_envs, env.num_actions))
+            steps += 1
+            was_flying = flying.clone()
+            touched |= done & (steps <= arrival.ceil())  # stopped by the robot before it got there
+            flying &= ~done  # an ended world's object is parked: stop tracking it
+            # the robot's base and shoulder stand next to the reach box: a throw that grazes them is not
+            # free flight (seen as a velocity change other than gravity's)
+            vel = env.qd[:, 22:25].clone()
+            kick = (vel - prev_vel - env.gravity * env.control_dt).norm(dim=-1)
+            touched |= was_flying & (kick > 0.05) & (steps <= arrival.ceil())
+            prev_vel = vel
+            pos = env.body_q[:, env.scene.body["object"], :3].clone()
+            # closest approach of the segment prev -> pos to the target
+            seg = pos - prev
+            t = ((target - prev) * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-12)
+            near = prev + t.clamp(0, 1).unsqueeze(-1) * seg
+            closest = torch.where(flying, torch.minimum(closest, (near - target).norm(dim=-1)), closest)
+            prev = pos
+            if not flying.any():
+                break
+        total += int((~touched).sum())
+        grazed += int(touched.sum())
+        misses += [float(c) for c in closest[~touched] if c > 0.02]
+    assert grazed <= 0.3 * 64, f"{grazed} of 64 throws were deflected before their closest approach"
+    assert len(misses) <= 0.01 * total, f"{len(misses)} of {total} free throws missed their target by > 2 cm: {misses}"
+
+
+def test_scripted_closing_hand_catches_and_open_hand_does_not(catch_env, replay):
+    env = catch_env
+    env.cfg.noise_start_pose = 0.0
+    replay(palm_tosses(env))
+    open_a = hand_action(env, scene.HAND_OPEN)
+    closed_a = hand_action(env, [1.3, 0.0, 1.1, 0.9] * 3 + [1.6, 1.2, 1.0, 0.8])
+
+    def closing(env):
+        palm_pos, *_ , obj_pos, _, _ = env.frames()
+        near = ((obj_pos - palm_pos).norm(dim=-1) < 0.09) & ~env.waiting
+        a = torch.zeros(env.num_envs, env.num_actions)
+        a[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
+        return a
+
+    def always_open(env):
+        a = torch.zeros(env.num_envs, env.num_actions)
+        a[:, 6:] = open_a
+        return a
+
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+    caught = run_episode(env, closing)
+    assert caught.float().mean() >= 0.75, caught
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+    dropped = run_episode(env, always_open)
+    assert (dropped == 0).all(), dropped
+
+
+def test_reward_terms_of_known_configurations(catch_env, replay):
+    env = catch_env
+    replay(palm_tosses(env))
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+    env._refresh(force=True)
+    palm_pos, palm_normal, tip_pos, *_ = env.frames()
+    # teleport world 0's object onto its palm centre, world 1's 0.3 m out along the palm normal
+    env.q[0, 22:25] = palm_pos[0]
+    env.q[1, 22:25] = palm_pos[1] + 0.3 * palm_normal[1]
+    env.qd[:, 22:28] = 0
+    import newton
+
+    newton.eval_fk(env.scene.model, env.physics.state_0.joint_q, env.physics.state_0.joint_qd, env.physics.state_0)
+    terms = env.reward_terms(torch.zeros(env.num_envs, env.num_actions))
+    assert terms["obj_palm_dist"][0] < 1e-4
+    assert terms["obj_palm_dist"][1] == pytest.approx(0.3, abs=1e-4)
+    assert terms["palm_to_obj_perp"][1] == pytest.approx(1.0, abs=1e-4)
+    assert terms["alive"].tolist() == [1.0] * env.num_envs
+    assert terms["force_closure"][1] == 0.0  # nothing touches it
+    assert terms["outer_hand_contact"][1] == 0.0
+
+
+def test_observation_latency_is_the_configured_number_of_steps(catch_env, replay):
+    env = catch_env
+    replay(palm_tosses(env))
+    for f in dataclasses.fields(env.cfg):
+        if f.name.startswith("noise_"):
+            setattr(env.cfg, f.name, 0.0)
+    env.cfg.obs_latency_steps = (3, 3)
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+    env._refresh(force=True)
+    critic = []
+    for _ in range(8):
+        obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))
+        critic.append(obs["critic"].clone())
+        if len(critic) > 3:
+            # the policy sees, noise-free, what the critic saw 3 steps ago (the phase feature aside)
+            assert torch.allclose(obs["policy"][:, :-1], critic[-4][:, :-1], atol=1e-5)
+            assert not torch.allclose(obs["policy"][:, :-1], critic[-1][:, :-1], atol=1e-5)
+
+
+def test_nan_world_is_reset_alone_and_counted(catch_env):
+    env = catch_env
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+    env._refresh(force=True)
+    for _ in range(3):
+        env.step(torch.zeros(env.num_envs, env.num_actions))
+    before = env.q.clone()
+    steps_before = env.episode_step.clone()
+    env.qd[2, 3] = float("nan")
+    _, reward, done, info = env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert int(info["blowups"]) == 1
+    assert bool(done[2]) and not done[[0, 1, 3, 4, 5, 6, 7]].any()
+    assert torch.isfinite(env.q).all() and torch.isfinite(env.qd).all() and torch.isfinite(reward).all()
+    others = [0, 1, 3, 4, 5, 6, 7]
+    assert (env.episode_step[others] == steps_before[others] + 1).all()
+    assert (env.q[others, :6] - before[others, :6]).abs().max() < 0.2  # they carried on from where they were
+
+
+@pytest.mark.parametrize("field,value", [("speed", (9.0, 0.5)), ("physics_dt", 0.0), ("overhand_share", 1.5),
+                                         ("split", "test"), ("obs_latency_steps", (-1, 3)), ("substeps", 0)])
+def test_bad_cfg_raises_one_clear_error(field, value):
+    from env import CatchEnv, CatchEnvCfg
+
+    cfg = dataclasses.replace(CatchEnvCfg(), **{field: value})
+    with pytest.raises(ValueError, match=field):
+        CatchEnv(2, "cpu", cfg)
+
+
+def test_benchmark_tosses_are_committed_and_replayable():
+    from env import BENCHMARK_TOSSES, CatchEnvCfg, load_tosses
+
+    with open(BENCHMARK_TOSSES) as f:
+        tosses = json.load(f)["tosses"]
+    assert len(tosses) == 25
+    objects, _ = scene.load_objects(split="train")
+    tl = load_tosses(BENCHMARK_TOSSES, [o["name"] for o in objects], CatchEnvCfg().object_scales)
+    speed = tl["velocity"].norm(dim=-1)
+    assert ((speed >= 0.5) & (speed <= 9.0)).all()
+    horiz = tl["start"][:, :2].norm(dim=-1)
+    assert ((horiz >= 0.5 - 1e-3) & (horiz <= 2.75 + 1e-3)).all()
+    # every toss reaches its target under gravity
+    t = (tl["target"] - tl["start"])[:, :2].norm(dim=-1) / tl["velocity"][:, :2].norm(dim=-1)
+    reach = tl["start"] + tl["velocity"] * t.unsqueeze(-1) + 0.5 * torch.tensor([0, 0, -9.81]) * t.unsqueeze(-1) ** 2
+    assert (reach - tl["target"]).norm(dim=-1).max() < 1e-3
