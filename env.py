@@ -469,7 +469,11 @@ class CatchEnv:
         dist = (obj_pos - palm_pos).norm(dim=-1)
         ok = self.success(dist, floor_contact)
 
+        finite = torch.isfinite(self.q).all(-1) & torch.isfinite(self.qd).all(-1)
+        blowup = ~finite | (self.qd.abs().amax(-1) > cfg.blowup_speed)
         terms = self.reward_terms(actions, (palm_pos, palm_normal, tip_pos, obj_pos), dist)
+        # a world that blew up earns nothing this step, and its NaNs must not reach the learner
+        terms = {k: torch.where(blowup, torch.zeros_like(v), v) for k, v in terms.items()}
         active = ~self.waiting
         reward, scaled = rewards.compute(terms)
         for k, v in scaled.items():
@@ -480,8 +484,6 @@ class CatchEnv:
         # episode ends
         far = (obj_pos.norm(dim=-1) > cfg.max_range) | (obj_pos[:, 0] < -1.0)
         time_out = (self.episode_step >= self.flight_and_hold_steps) & active
-        finite = torch.isfinite(self.q).all(-1) & torch.isfinite(self.qd).all(-1)
-        blowup = ~finite | (self.qd.abs().amax(-1) > cfg.blowup_speed)
         dropped = (floor_contact | far) & active
         done = (dropped | time_out | blowup) & ~(self.waiting & ~blowup)
         success = ok & done & ~blowup & ~dropped

@@ -74,6 +74,9 @@ def run_episode(env, policy, max_steps=None):
 
 def palm_tosses(env, speed_flight_s=0.45):
     """Slow underhand lobs of the ball straight into each world's palm (as a toss list)."""
+    env.cfg.noise_start_pose = 0.0
+    env.cfg.overhand_share = 0.0
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))  # every robot at its underhand start pose
     palm_pos, *_ = env.frames()
     tosses = []
     target = palm_pos[0] + torch.tensor([0.0, 0.0, 0.06])
@@ -164,7 +167,7 @@ def test_scripted_closing_hand_catches_and_open_hand_does_not(catch_env, replay)
     closed_a = hand_action(env, [1.3, 0.0, 1.1, 0.9] * 3 + [1.6, 1.2, 1.0, 0.8])
 
     def closing(env):
-        palm_pos, *_ , obj_pos, _, _ = env.frames()
+        palm_pos, _, _, obj_pos, _, _ = env.frames()
         near = ((obj_pos - palm_pos).norm(dim=-1) < 0.09) & ~env.waiting
         a = torch.zeros(env.num_envs, env.num_actions)
         a[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
