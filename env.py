@@ -315,8 +315,9 @@ class CatchEnv:
         self.toss_list = None
         if cfg.toss_file:
             self.toss_list = load_tosses(cfg.toss_file, self.object_names, cfg.object_scales)
-            if len(self.toss_list) < N:
-                raise ValueError(f"{cfg.toss_file}: {len(self.toss_list)} tosses for {N} worlds")
+            count = self.toss_list["start"].shape[0]
+            if count < N:
+                raise ValueError(f"{cfg.toss_file}: {count} tosses for {N} worlds")
 
         # curricula
         self.throw_stage = float(cfg.throw_stage_start if cfg.throw_curriculum else 1.0)
