@@ -112,16 +112,8 @@ def _quat_from_to(a, b):
 
 
 def camera_xform() -> wp.transform:
-    """Camera pose in the robot base frame; Newton cameras look along their local -z, +y up."""
-    pos = np.array(CAMERA_POS, float)
-    fwd = np.array(CAMERA_TARGET, float) - pos
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, (0.0, 0.0, 1.0))
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    rot = np.stack([right, up, -fwd], axis=1)  # columns: camera x, y, z in the base frame
-    q = wp.quat_from_matrix(wp.mat33(*rot.flatten().tolist()))
-    return wp.transform(tuple(pos), q)
+    """The depth camera's pose in the robot base frame (see CAMERA_POS)."""
+    return look_at(CAMERA_POS, CAMERA_TARGET)
 
 
 def add_robot(builder: newton.ModelBuilder) -> dict:
@@ -398,14 +390,64 @@ def load_objects(manifest: str = OBJECT_MANIFEST, split: str | None = None) -> t
     return objs, os.path.dirname(os.path.abspath(manifest))
 
 
+def look_at(pos, target) -> wp.transform:
+    """Camera pose at `pos` looking at `target` (Newton cameras look along local -z, +y up)."""
+    pos = np.array(pos, float)
+    fwd = np.array(target, float) - pos
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    q = wp.quat_from_matrix(wp.mat33(*np.stack([right, up, -fwd], axis=1).flatten().tolist()))
+    return wp.transform(tuple(pos), q)
+
+
+def render_picture(path: str, width: int = 1280, height: int = 720, device: str | None = None) -> None:
+    """The robot in its underhand start pose and all manifest objects on the floor, in colour, to PNG."""
+    from PIL import Image
+
+    objects, base_dir = load_objects()
+    b = newton.ModelBuilder()
+    add_robot(b)
+    palette = [(0.85, 0.33, 0.10), (0.93, 0.69, 0.13), (0.47, 0.67, 0.19), (0.30, 0.75, 0.93), (0.49, 0.18, 0.56)]
+    cols = 6
+    for k, entry in enumerate(objects):
+        row, col = divmod(k, cols)
+        x, y = 0.75 + 0.3 * row, (col - (cols - 1) / 2) * 0.3
+        z = entry["bbox"][2] + 0.001
+        with open(os.path.join(base_dir, entry["visual_mesh"])) as f:
+            lines = f.read().splitlines()
+        verts = np.array([[float(v) for v in ln.split()[1:4]] for ln in lines if ln.startswith("v ")], np.float32)
+        faces = np.array([[int(t.split("/")[0]) - 1 for t in ln.split()[1:4]] for ln in lines if ln.startswith("f ")], np.int32)
+        color = (0.8, 0.8, 0.8) if entry["split"] == "novel" else palette[k % len(palette)]
+        b.add_shape_mesh(-1, xform=wp.transform((x, y, z), wp.quat_identity()), mesh=newton.Mesh(verts, faces.flatten()),
+                         cfg=newton.ModelBuilder.ShapeConfig(density=0.0, collision_group=0), color=color)
+    b.add_ground_plane()
+    model = b.finalize(device=device)
+    q = model.joint_q.numpy()
+    q[:NUM_ARM_DOFS] = ARM_HOME_UNDERHAND
+    model.joint_q.assign(q)
+    state = model.state()
+    newton.eval_fk(model, model.joint_q, model.joint_qd, state)
+    model.bvh_refit_shapes(state)
+    cam = newton.sensors.SensorCamera(model, load_textures=False)
+    rays = newton.sensors.SensorCamera.compute_camera_rays_pinhole(width, height, camera_fov=math.radians(45.0), device=model.device)
+    image = cam.allocate_image_color(1, width, height)
+    tf = wp.array([look_at((-0.2, -1.35, 1.05), (0.85, 0.05, 0.2))], dtype=wp.transformf, device=model.device)
+    cam.update(state, tf, rays, color_image=image)
+    rgba = image.numpy()[0].view(np.uint8).reshape(height, width, 4)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    Image.fromarray(rgba[..., :3]).save(path)
+    print("wrote", path)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--picture", default=os.path.join(ROOT, "docs", "scene.png"))
     parser.add_argument("--device", default=None)
     args = parser.parse_args()
-    from render import render_scene_picture
-
-    render_scene_picture(args.picture, device=args.device)
+    wp.config.enable_backward = False
+    render_picture(args.picture, device=args.device)
 
 
 if __name__ == "__main__":
