@@ -85,6 +85,9 @@ HAND_OPEN = (0.0,) * NUM_HAND_DOFS
 RIGID_GAP = 0.01  # m
 ROBOT_GROUP, OBJECT_GROUP = -1, 1
 ROBOT_MU = 1.0  # LEAP fingertips are rubber-padded
+# MuJoCo contact softness (timeconst s, damping ratio): 2x the 2.5 ms physics step, the stiffest
+# MuJoCo advises; its default 0.02 s lets a 5 m/s ball sink ~2 cm into the palm before it stops
+CONTACT_SOLREF = (0.005, 1.0)
 OBJECT_MU = 0.8
 
 
@@ -260,6 +263,10 @@ def build_scene(
     if ground:
         scene.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=0.8, gap=RIGID_GAP))
     model = scene.finalize(device=device)
+    solref = model.mujoco.solref.numpy()
+    solref[:] = CONTACT_SOLREF
+    model.mujoco.solref.assign(solref)
+    model.mujoco.solref_mode.fill_(1)  # SOLREF_MODE_RAW: use the solref above as authored
     return Scene(
         model=model,
         num_worlds=num_worlds,

@@ -198,21 +198,22 @@ def test_ball_dropped_on_palm_comes_to_rest_in_it(robot_physics):
     centre, normal = palm_frame(robot_physics, 0)
     assert normal[2] > 0.99
     set_world(robot_physics, 0, ARM_PALM_UP, CUPPED, obj_pos=centre + (0.0, 0.0, 0.15))
-    run(robot_physics, 1.5)
+    run(robot_physics, 2.0)
     ball = world_point(robot_physics, 0, "object", (0, 0, 0))
     height = np.dot(ball - centre, normal)
     # within the palm's footprint (102 x 120 mm) or against the curled fingers at its edge
     assert np.linalg.norm((ball - centre) - height * normal) < 0.06, ball - centre
     assert BALL_RADIUS - 0.006 < height < BALL_RADIUS + 0.01, height  # resting on the palm, not in it
     speed = np.linalg.norm(robot_physics.state_0.body_qd.numpy()[robot_physics.scene.body["object"]][:3])
-    assert speed < 0.05
+    assert speed < 0.05, speed
 
 
-def test_ball_thrown_at_5_mps_does_not_pass_through_palm(robot_physics):
+@pytest.mark.parametrize("speed", [5.0, 9.0])  # 9 m/s: the fastest throw of the task
+def test_ball_thrown_at_the_palm_does_not_pass_through_it(robot_physics, speed):
     set_world(robot_physics, 0, ARM_PALM_UP, CUPPED, variant=0)
     run(robot_physics, 0.2)
     centre, normal = palm_frame(robot_physics, 0)
-    set_world(robot_physics, 0, ARM_PALM_UP, CUPPED, obj_pos=centre + 0.12 * normal, obj_vel=-5.0 * normal)
+    set_world(robot_physics, 0, ARM_PALM_UP, CUPPED, obj_pos=centre + 0.16 * normal, obj_vel=-speed * normal)
     lowest = np.inf
     for _ in range(15):
         robot_physics.step()
