@@ -585,7 +585,7 @@ def _add_dataclass_args(parser: argparse.ArgumentParser, cls, defaults, prefix: 
         elif typing.get_origin(tp) is tuple:
             elem = typing.get_args(tp)[0]
             parser.add_argument(flag, dest=dest, nargs="+", type=_scalar_parser(elem, False, f.name),
-                                default=default, help=help_text)
+                                default=default, metavar=elem.__name__.upper(), help=help_text)
         else:
             parser.add_argument(flag, dest=dest, type=_scalar_parser(tp, optional, f.name), default=default,
                                 metavar=tp.__name__.upper(), help=help_text)
