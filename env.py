@@ -123,8 +123,15 @@ class CatchEnvCfg:
     nconmax: int = 48  # contacts per world
     solver_iterations: int = 20
     ls_iterations: int = 15
-    # --- depth camera (student issue): off by default
-    depth: bool = False
+    # --- depth camera (student phase): off by default; rendered only when on
+    depth: bool = False  # render a depth image per world at every step into obs["depth"]
+    depth_width: int = 64  # px
+    depth_height: int = 64  # px
+    depth_fov_deg: float = scene.CAMERA_FOV_DEG  # deg, vertical field of view (paper: 100)
+    depth_near: float = 0.1  # m, closer returns are clipped to this
+    depth_far: float = 3.0  # m, misses and farther returns read this
+    depth_noise: float = 0.005  # m, Gaussian noise std per pixel (augmentation)
+    depth_dropout: float = 0.01  # share of pixels set to far at random (augmentation: sensor holes)
     seed: int = 0
 
     def validate(self) -> None:
@@ -334,8 +341,33 @@ class CatchEnv:
         self.obs_dims["policy"] = self.obs_dims["proprio"] + 13 + 3 + 4 + 3 + 1 + 1 + 1 + 1 + 1 + 3 + 2
         self.obs_dims["critic"] = self.obs_dims["policy"]
         self.obs_hist = {k: z(self.hist_len, N, d) for k, d in self.obs_dims.items() if k != "critic"}
+        if cfg.depth:
+            self._build_camera()
         self.act_hist = z(self.hist_len, N, self.num_actions)
         self.arange = torch.arange(N, device=dev)
+
+    def _build_camera(self):
+        """Newton's batched ray-traced camera at the fixed pose behind the robot, one view per world."""
+        cfg, N = self.cfg, self.num_envs
+        W, H = cfg.depth_width, cfg.depth_height
+        self.camera = newton.sensors.SensorCamera(self.scene.model, load_textures=False)
+        self.camera_rays = newton.sensors.SensorCamera.compute_camera_rays_pinhole(
+            W, H, camera_fov=math.radians(cfg.depth_fov_deg), device=self.wp_device)
+        self.camera_tf = wp.array([scene.camera_xform()] * N, dtype=wp.transformf, device=self.wp_device)
+        self.depth_image = self.camera.allocate_image_depth_forward(N, W, H)
+        self.depth_view = wp.to_torch(self.depth_image)
+        self.obs_dims["depth"] = (1, H, W)
+        # delayed like every other observation; float16 halves the ring buffer (2 bytes/px)
+        self.depth_hist = torch.zeros(self.hist_len, N, H, W, dtype=torch.float16, device=self.device)
+
+    def render_depth(self) -> torch.Tensor:
+        """Planar depth in m, (N, H, W), clipped to [near, far]; misses read far."""
+        cfg = self.cfg
+        state = self.physics.state_0
+        self.scene.model.bvh_refit_shapes(state)
+        self.camera.update(state, self.camera_tf, self.camera_rays, forward_depth_image=self.depth_image)
+        d = self.depth_view
+        return torch.where(d > 0, d.clamp(cfg.depth_near, cfg.depth_far), torch.full_like(d, cfg.depth_far))
 
     # ------------------------------------------------------------------------------------------
     # public interface
@@ -750,11 +782,21 @@ class CatchEnv:
         self.obs_hist["policy"][slot] = policy_now
         self.obs_hist["proprio"][slot] = noisy_proprio
         idx = (self.t - self.obs_latency) % self.hist_len
-        return {
+        obs = {
             "policy": self.obs_hist["policy"][idx, self.arange],
             "proprio": self.obs_hist["proprio"][idx, self.arange],
             "critic": critic,
         }
+        if cfg.depth:
+            depth = self.render_depth()
+            depth = depth + cfg.depth_noise * rn(*depth.shape)
+            holes = torch.rand(depth.shape, device=dev, generator=g) < cfg.depth_dropout
+            depth = torch.where(holes, torch.full_like(depth, cfg.depth_far), depth).clamp(cfg.depth_near, cfg.depth_far)
+            if fill_history:
+                self.depth_hist[:] = depth.half()
+            self.depth_hist[slot] = depth.half()
+            obs["depth"] = self.depth_hist[idx, self.arange].float().unsqueeze(1)  # (N, 1, H, W) m
+        return obs
 
     def _join(self):
         if self.stream is not None:
