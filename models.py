@@ -253,7 +253,8 @@ class ActorCritic(nn.Module):
         super().__init__()
         cfg = cfg or ActorCriticCfg()
         self.cfg = cfg
-        self.obs_dims = {k: int(v) for k, v in obs_dims.items()}
+        # vector obs have an int size; image obs (the student's depth) a shape tuple
+        self.obs_dims = {k: int(v) if isinstance(v, int) else tuple(int(x) for x in v) for k, v in obs_dims.items()}
         self.num_actions = int(num_actions)
         self.actor_keys = ("policy",)
         self.critic_keys = ("critic",) if cfg.asymmetric_critic else ("policy",)

@@ -160,8 +160,9 @@ def attach_viewer(env, agent, cfg: TeacherCfg):
 def make_rollout_buffer(cfg: TeacherCfg, env, agent: ActorCritic) -> dict:
     T, N, dev = cfg.horizon, env.num_envs, cfg.device
     hidden = agent.initial_hidden(N, dev)
+    shape = lambda d: d if isinstance(d, tuple) else (d,)  # vector size or image shape
     return {
-        "obs": {k: torch.zeros(T, N, env.obs_dims[k], device=dev) for k in agent_obs_keys(agent, env)},
+        "obs": {k: torch.zeros(T, N, *shape(agent.obs_dims[k]), device=dev) for k in agent_obs_keys(agent, env)},
         "episode_starts": torch.zeros(T, N, dtype=torch.bool, device=dev),  # obs[t] is a new episode's first obs
         "hidden0": {k: torch.zeros(T // cfg.seq_len, *h.shape, device=dev) for k, h in hidden.items()},  # per chunk
         "actions": torch.zeros(T, N, env.num_actions, device=dev),  # the unclipped Gaussian samples
