@@ -373,6 +373,8 @@ class CatchEnv:
     # public interface
     # ------------------------------------------------------------------------------------------
     def reset(self) -> dict:
+        if self.toss_list is not None:  # replayed tosses: the same noise and latencies on every replay
+            self.gen.manual_seed(self.cfg.seed)
         with self._on_stream():
             all_worlds = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
             self._begin_wait(all_worlds)
@@ -504,6 +506,7 @@ class CatchEnv:
 
         finite = torch.isfinite(self.q).all(-1) & torch.isfinite(self.qd).all(-1)
         blowup = ~finite | (self.qd.abs().amax(-1) > cfg.blowup_speed)
+        was_waiting = self.waiting.clone()
         terms = self.reward_terms(actions, (palm_pos, palm_normal, tip_pos, obj_pos), dist)
         # a world that blew up earns nothing this step, and its NaNs must not reach the learner
         terms = {k: torch.where(blowup, torch.zeros_like(v), v) for k, v in terms.items()}
@@ -529,6 +532,7 @@ class CatchEnv:
             "scale": self.variant_scale[self.variant].clone(),
             "mode": self.mode.clone(),
             "overflow": (self.overflow[:N] & _CAPACITY_BITS).ne(0).sum(),
+            "waiting": was_waiting,  # worlds whose step fell in the wait before a throw (actions had no effect)
         }
         info["episode"]["length"] = self.episode_step.float()
         self._update_curriculum(done & ~blowup, success, self.variant_object[self.variant])
