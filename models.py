@@ -373,6 +373,113 @@ class ActorCritic(nn.Module):
 
 
 # ----------------------------------------------------------------------------------------------------------------------
+# 4b. The depth student: CNN over one depth image + proprioception -> the same GRU trunk -> the same action head
+
+
+@dataclass
+class StudentNetCfg:
+    cnn_channels: tuple[int, ...] = (16, 32, 64, 64)  # conv widths, 3x3 stride 2 (the first 5x5): 64 px -> 4 px
+    cnn_features: int = 128  # linear layer after the convolutions; Isaac Lab dexsuite CNN ends at 128 too
+    rnn_type: str = "gru"  # "gru" | "lstm", as the teacher
+    rnn_hidden: int = 256  # units; as the teacher (LEAP_Hand_Sim GRU 256)
+    rnn_layers: int = 1
+    mlp_hidden: tuple[int, ...] = (256, 128)  # units after the GRU
+    activation: str = "elu"
+    depth_near: float = 0.1  # m: depth is mapped to [0, 1] over [near, far] (= CatchEnvCfg.depth_near/far)
+    depth_far: float = 3.0  # m
+    aux_dim: int = 3  # auxiliary head: the object's position relative to the palm, m (DextrAH-style aux loss)
+    init_log_std: float = -1.0  # log sigma of the exploration noise used when acting stochastically
+
+
+class DepthProprioEncoder(nn.Module):
+    """Encoder contract of ConcatEncoder: forward(obs dict of (M, ...)) -> (M, out_dim). Reads obs["depth"]
+    (M, 1, H, W) in m and obs["proprio"] (M, P), already normalised."""
+
+    def __init__(self, depth_shape: tuple[int, int, int], proprio_dim: int, cfg: StudentNetCfg):
+        super().__init__()
+        act = _ACTIVATIONS[cfg.activation]
+        layers, c_in = [], depth_shape[0]
+        for k, c_out in enumerate(cfg.cnn_channels):
+            layers += [nn.Conv2d(c_in, c_out, 5 if k == 0 else 3, stride=2, padding=2 if k == 0 else 1), act()]
+            c_in = c_out
+        self.cnn = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            flat = self.cnn(torch.zeros(1, *depth_shape)).shape[-1]
+        self.cnn_out = nn.Sequential(nn.Linear(flat, cfg.cnn_features), act())
+        self.near, self.far = float(cfg.depth_near), float(cfg.depth_far)
+        self.out_dim = cfg.cnn_features + int(proprio_dim)
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        depth = (obs["depth"] - self.near) / (self.far - self.near)  # (M, 1, H, W) in [0, 1]
+        return torch.cat([self.cnn_out(self.cnn(depth)), obs["proprio"]], dim=-1)
+
+
+class StudentPolicy(nn.Module):
+    """Depth + proprioception -> GRU -> Gaussian action head (as the teacher's) and an auxiliary object-position
+    head. Hidden state explicit, (S, B, H) as RecurrentTrunk. obs_dims needs "depth" (1, H, W) and "proprio" P."""
+
+    def __init__(self, obs_dims: dict, num_actions: int, cfg: StudentNetCfg | None = None):
+        super().__init__()
+        cfg = cfg or StudentNetCfg()
+        self.cfg = cfg
+        self.obs_dims = {"depth": tuple(int(x) for x in obs_dims["depth"]), "proprio": int(obs_dims["proprio"])}
+        self.num_actions = int(num_actions)
+        self.proprio_normalizer = RunningMeanStd(self.obs_dims["proprio"])
+        encoder = DepthProprioEncoder(self.obs_dims["depth"], self.obs_dims["proprio"], cfg)
+        self.trunk = RecurrentTrunk(encoder, cfg.rnn_type, cfg.rnn_hidden, cfg.rnn_layers, True, True,
+                                    cfg.mlp_hidden, cfg.activation)
+        self.action_mean = nn.Linear(self.trunk.out_dim, self.num_actions)
+        nn.init.orthogonal_(self.action_mean.weight, 0.01)
+        nn.init.zeros_(self.action_mean.bias)
+        self.log_std = nn.Parameter(torch.full((self.num_actions,), float(cfg.init_log_std)))
+        self.aux_head = nn.Linear(self.trunk.out_dim, cfg.aux_dim)
+
+    def describe(self) -> dict:
+        return {"obs_dims": {"depth": list(self.obs_dims["depth"]), "proprio": self.obs_dims["proprio"]},
+                "num_actions": self.num_actions, "cfg": dataclasses.asdict(self.cfg)}
+
+    @classmethod
+    def from_description(cls, desc: dict) -> "StudentPolicy":
+        return cls(desc["obs_dims"], desc["num_actions"], dataclass_from_dict(StudentNetCfg, desc["cfg"]))
+
+    def initial_hidden(self, batch_size: int, device: torch.device | str | None = None) -> torch.Tensor:
+        return self.trunk.initial_state(batch_size, device)
+
+    def _inputs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {"depth": obs["depth"], "proprio": self.proprio_normalizer(obs["proprio"])}
+
+    def step(self, obs: dict[str, torch.Tensor], hidden: torch.Tensor):
+        """One step for B worlds -> (action_mean (B, A), aux (B, aux_dim), new hidden). hidden reset by the caller."""
+        feat, hidden = self.trunk.step(self._inputs(obs), hidden)
+        return self.action_mean(feat), self.aux_head(feat), hidden
+
+    def sequence(self, obs_seq: dict[str, torch.Tensor], hidden0: torch.Tensor, episode_starts: torch.Tensor):
+        """(T, B, ...) sequences with gradients (truncated BPTT) -> (action_mean (T, B, A), aux (T, B, aux_dim))."""
+        feat = self.trunk.sequence(self._inputs(obs_seq), hidden0, episode_starts)
+        return self.action_mean(feat), self.aux_head(feat)
+
+
+class PolicyStep(nn.Module):
+    """One policy step as a plain function of tensors, for ONNX export: (inputs..., hidden) -> (action, hidden).
+    Wraps a StudentPolicy (inputs depth, proprio) or a teacher ActorCritic (input policy)."""
+
+    def __init__(self, policy: nn.Module):
+        super().__init__()
+        self.policy = policy
+        self.is_student = isinstance(policy, StudentPolicy)
+
+    def forward(self, *args):
+        if self.is_student:
+            depth, proprio, hidden = args
+            action, _, hidden = self.policy.step({"depth": depth, "proprio": proprio}, hidden)
+        else:
+            obs, hidden = args
+            action, h = self.policy.act_deterministic({"policy": obs}, {"actor": hidden, "critic": hidden[:0]})
+            hidden = h["actor"]
+        return action.clamp(-1.0, 1.0), hidden
+
+
+# ----------------------------------------------------------------------------------------------------------------------
 # 5. Checkpoints: plain data only, written atomically, read with weights_only
 
 
