@@ -102,18 +102,6 @@ def urdf_frames(path: str) -> dict[str, tuple[str, tuple[float, float, float]]]:
     return frames
 
 
-def _quat_from_to(a, b):
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(np.dot(a, b))
-    if s < 1e-9:
-        return (0.0, 0.0, 0.0, 1.0) if c > 0 else (1.0, 0.0, 0.0, 0.0)
-    half = math.atan2(s, c) / 2
-    axis = axis / s * math.sin(half)
-    return (*axis, math.cos(half))
-
-
 def camera_xform() -> wp.transform:
     """The depth camera's pose in the robot base frame (see CAMERA_POS)."""
     return look_at(CAMERA_POS, CAMERA_TARGET)
@@ -125,7 +113,7 @@ def add_robot(builder: newton.ModelBuilder) -> dict:
     saved_cfg = builder.default_shape_cfg
     builder.default_shape_cfg = robot_cfg
     builder.add_urdf(XARM_URDF, floating=False, enable_self_collisions=False, collapse_fixed_joints=True)
-    flange = builder.body_label.index("xarm6/link6") if "xarm6/link6" in builder.body_label else _find(builder, "link6")
+    flange = _find(builder, "link6")
     builder.add_shape_cylinder(
         flange,
         xform=wp.transform((0.0, 0.0, ADAPTER_THICKNESS / 2), wp.quat_identity()),
@@ -356,7 +344,7 @@ class Physics:
         self.observables = self.solver.observables(kinds=kinds, contacts=self.contacts)
         self.n_cols = self.sensor.force_matrix.shape[1]
         row0 = self.sensor.counterpart_indices[0]
-        self.robot_shape_order = [i - (0) for i in row0[1:]]  # world-0 shape indices of columns 1..
+        self.robot_shape_order = list(row0[1:])  # world-0 shape indices of columns 1..
         self.graph = None
         use_graph = model.device.is_cuda if graph is None else graph
         self._simulate()  # compiles every kernel before any capture
