@@ -354,14 +354,3 @@ def test_config_from_args(capsys):
     resumed = config_from_args(tt.TeacherCfg, ["--max-updates", "9"], defaults=cfg)  # --resume: saved cfg as default
     assert resumed.num_envs == 64 and resumed.max_updates == 9
 
-
-# ----------------------------------------------------------------------------------------------------------------------
-# Learning
-
-
-@pytest.mark.skip(reason="to be written with the env author once EASY_TASK_OVERRIDES is an easy task")
-def test_short_training_beats_the_untrained_policy(tiny_env, tmp_path):
-    cfg = small_cfg(tmp_path, max_updates=50, horizon=32, seq_len=16)
-    before = tt.train(dataclasses.replace(cfg, name="untrained", max_updates=1), env=tiny_env)["last"]
-    after = tt.train(cfg, env=tiny_env)["last"]
-    assert after["episode/return"] > before["episode/return"]
