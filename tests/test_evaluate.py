@@ -1,0 +1,270 @@
+"""evaluate.py on the real simulator (CPU): toss replays, the failure taxonomy, the report, checkpoints, video.
+
+One 4-world env of a user's two-object manifest (tests/test_env.py's ball and box, two scales) serves the module;
+the CLI test builds its own 2-world env through evaluate.main, as a user would.
+Run: python -m pytest tests/test_evaluate.py -q
+"""
+import dataclasses
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import evaluate as ev  # noqa: E402
+import scene  # noqa: E402
+from models import ActorCritic, ActorCriticCfg, CheckpointError, save_checkpoint  # noqa: E402
+from test_env import hand_action, write_user_manifest  # noqa: E402
+
+NUM_WORLDS = 4
+SCALES = (1.0, 1.3)
+TINY_MODEL = ActorCriticCfg(rnn_hidden=16, mlp_hidden=(32,), critic_rnn_hidden=16, critic_mlp_hidden=(32,))
+# the arm folded back: hand and forearm behind the base, far from every throw (as in tests/test_env.py)
+ARM_AWAY = (math.pi, -1.2, -0.3, 0.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def manifest(tmp_path_factory):
+    return write_user_manifest(tmp_path_factory.mktemp("eval_objects"))
+
+
+@pytest.fixture(scope="module")
+def ev_env(manifest):
+    from env import CatchEnv, CatchEnvCfg
+
+    cfg = CatchEnvCfg(manifest=manifest, object_scales=SCALES, seed=3, throw_curriculum=False,
+                      object_curriculum=False)
+    return CatchEnv(NUM_WORLDS, "cpu", cfg)
+
+
+@pytest.fixture
+def env(ev_env):
+    """The module env with its config and replay mode restored after each test."""
+    saved = dataclasses.replace(ev_env.cfg)
+    yield ev_env
+    ev_env.cfg = saved
+    ev_env.toss_list = None
+
+
+def open_hand(env):
+    """Never closes the hand; the arm holds its start pose."""
+    a = torch.zeros(env.num_envs, env.num_actions)
+    a[:, 6:] = hand_action(env, scene.HAND_OPEN)
+    return lambda obs, env, starts: a
+
+
+def closing_hand(env):
+    """Closes the fingers once the object is within 9 cm of the palm centre (tests/test_env.py's catcher)."""
+    open_a = hand_action(env, scene.HAND_OPEN)
+    closed_a = hand_action(env, [1.3, 0.0, 1.1, 0.9] * 3 + [1.6, 1.2, 1.0, 0.8])
+
+    def policy(obs, env, starts):
+        palm_pos, _, _, obj_pos, _, _ = env.frames()
+        near = ((obj_pos - palm_pos).norm(dim=-1) < 0.09) & ~env.waiting
+        a = torch.zeros(env.num_envs, env.num_actions)
+        a[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
+        return a
+    return policy
+
+
+def replay_tosses(env, tmp_path) -> str:
+    """Two of the committed benchmark throws (objects renamed to this manifest's) and two slow lobs into the palm
+    of the underhand start pose, as a toss file put into the env's replay mode."""
+    from env import BENCHMARK_TOSSES, load_tosses
+
+    with open(BENCHMARK_TOSSES) as f:
+        bench = json.load(f)["tosses"]
+    tosses = [dict(bench[i], object=name) for i, name in ((0, "my_ball"), (3, "my_box"))]
+    env.cfg.noise_start_pose = 0.0
+    env.cfg.overhand_share = 0.0
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))  # every robot at its underhand start pose
+    palm_pos = env.frames()[0][0]
+    target = palm_pos + torch.tensor([0.0, 0.0, 0.06])
+    start = target + torch.tensor([0.45, 0.0, 0.25])
+    flight = 0.45
+    vel = (target - start - 0.5 * torch.tensor([0.0, 0.0, -9.81]) * flight**2) / flight
+    for _ in range(2):
+        tosses.append({"object": "my_ball", "scale": 1.0, "mode": "underhand", "start": start.tolist(),
+                       "velocity": vel.tolist(), "spin": [0, 0, 0], "target": target.tolist()})
+    path = tmp_path / "tosses.json"
+    path.write_text(json.dumps({"tosses": tosses}))
+    env.toss_list = load_tosses(str(path), env.object_names, env.cfg.object_scales)
+    env.cfg.toss_file = str(path)
+    return str(path)
+
+
+class LaunchRecorder:
+    """Wraps a policy; keeps the launched objects' poses and velocities seen at the first step after reset."""
+
+    def __init__(self, policy):
+        self.policy, self.launch = policy, None
+
+    def __call__(self, obs, env, starts):
+        if self.launch is None:
+            obj = env.scene.body["object"]
+            self.launch = torch.cat([env.body_q[:, obj], env.qd[:, 22:28]], -1).clone()
+        return self.policy(obs, env, starts)
+
+
+def test_toss_file_replays_identically(env, tmp_path):
+    replay_tosses(env, tmp_path)
+    first = LaunchRecorder(closing_hand(env))
+    rec_a, health_a = ev.run_tosses(first, env)
+    # disturb every piece of state a replay could inherit: random throws, gravity, RNG, action history
+    tl, env.toss_list = env.toss_list, None
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        env.step(torch.rand(env.num_envs, env.num_actions, generator=gen) * 2 - 1)
+    env.toss_list = tl
+    second = LaunchRecorder(closing_hand(env))
+    rec_b, health_b = ev.run_tosses(second, env)
+
+    assert torch.equal(first.launch, second.launch)
+    # and they are the file's throws: its start points and velocities (the env starts half a gravity step early)
+    assert torch.allclose(first.launch[:, :3], tl["start"], atol=1e-5)
+    g_dt = 0.5 * torch.tensor([0.0, 0.0, -9.81]) * env.cfg.physics_dt
+    assert torch.allclose(first.launch[:, 7:10], tl["velocity"] - g_dt, atol=1e-4)
+    assert health_a["unfinished"] == health_b["unfinished"] == 0
+    assert list(rec_a["world"]) == list(range(NUM_WORLDS))
+    for k in rec_a:
+        assert np.array_equal(rec_a[k], rec_b[k], equal_nan=rec_a[k].dtype.kind == "f"), k
+    outcome = ev.classify(rec_a, env.hold_steps)
+    assert outcome[2:].tolist().count("success") >= 1, outcome  # the palm lobs: the scripted catcher gets one
+    table = ev.benchmark_table(rec_a, env.object_names, env.hold_steps, NUM_WORLDS)
+    assert [r["outcome"] for r in table["tosses"]] == outcome.tolist()
+    assert table["tosses"][0]["object"] == "my_ball" and table["tosses"][0]["speed"] == pytest.approx(
+        float(tl["velocity"][0].norm()), abs=1e-3)
+
+
+def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkeypatch, tmp_path):
+    monkeypatch.setattr(scene, "ARM_HOME_UNDERHAND", ARM_AWAY)
+    monkeypatch.setattr(scene, "ARM_HOME_OVERHAND", ARM_AWAY)
+    k = 6
+    res = ev.evaluate(open_hand(env), env, episodes_per_object=k, progress=False)
+    n = res["episodes"]
+    assert res["success_rate"] == 0.0 and res["successes"] == 0
+    assert res["success_ci95"][0] == 0.0 and 0 < res["success_ci95"][1] < 0.3
+    assert all(e["episodes"] >= k for e in res["per_object"].values())
+    for table in ("per_object", "per_speed", "per_scale", "per_mode"):
+        assert sum(e["episodes"] for e in res[table].values()) == n, table
+        assert sum(e["successes"] for e in res[table].values()) == 0, table
+    f = res["failures"]
+    assert f["total"] == n
+    assert f["missed"]["count"] + f["ricochet"]["count"] == n, f
+    assert f["slipped"]["count"] == f["dropped_during_hold"]["count"] == 0
+    # the classes agree with the tracked histories
+    rec, outcome = res["_records"], res["_outcome"]
+    assert not rec["touched"][outcome == "missed"].any()
+    assert rec["touched"][outcome == "ricochet"].all()
+    assert not rec["in_hand"].any() and (rec["min_dist"] > env.cfg.hold_radius).all()
+    assert (rec["speed"] >= env.cfg.speed[0] - 1e-3).all() and (rec["speed"] <= env.cfg.speed[1] + 1e-3).all()
+    assert res["health"]["nonfinite_obs"] == res["health"]["nonfinite_actions"] == 0
+    assert ev.self_test(res) == []
+
+    # the report
+    paths = ev.write_report({**res, "meta": {**res["meta"], "command": "pytest", "device_name": "cpu",
+                                             "date": "today", "git_commit": "", "checkpoint": "-",
+                                             "policy": "scripted", "seed": 0}}, str(tmp_path / "train"))
+    written = json.loads((tmp_path / "train" / "results.json").read_text())
+    assert written["success_rate"] == 0.0
+    assert {"per_object", "per_speed", "per_scale", "per_mode", "failures", "saves", "force_closure",
+            "health", "meta"} <= set(written)
+    assert list(written["per_speed"]) == ["0.5-2", "2-4", "4-6", "6-8", "8-10"]
+    assert list(written["per_scale"]) == ["1", "1.3"]
+    assert not any(k.startswith("_") for k in written)
+    md = (tmp_path / "train" / "results.md").read_text()
+    assert "## Failure taxonomy" in md and "[0.0," in md
+    for name in ("success_vs_speed.png", "success_per_object.png", "failures.png"):
+        assert (tmp_path / "train" / name).stat().st_size > 5000, name
+    assert len(paths) == 5
+
+
+def test_wilson_interval():
+    lo, hi = ev.wilson(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    assert ev.wilson(0, 20)[0] == 0.0 and ev.wilson(20, 20)[1] == pytest.approx(1.0)
+    assert ev.wilson(0, 0) is None
+    assert ev.speed_bin(np.array([0.3, 0.5, 1.99, 2.0, 5.0, 8.5, 12.0])).tolist() == [0, 0, 0, 1, 2, 4, 4]
+
+
+def tiny_checkpoint(env, path, **model_overrides):
+    agent = ActorCritic(env.obs_dims, env.num_actions, dataclasses.replace(TINY_MODEL, **model_overrides))
+    from train_teacher import CHECKPOINT_FORMAT
+    save_checkpoint(path, {"format": CHECKPOINT_FORMAT, "agent": agent.state_dict(), "model": agent.describe()})
+    return agent
+
+
+def test_checkpoint_loading_and_clear_errors(env, tmp_path, capsys, monkeypatch):
+    good = tmp_path / "good.pt"
+    tiny_checkpoint(env, good)
+    policy = ev.load_teacher(str(good), "cpu")
+    policy.check_env(env)
+    obs = env.reset()
+    starts = torch.ones(env.num_envs, dtype=torch.bool)
+    a1 = policy(obs, env, starts)
+    a2 = policy(obs, env, starts)  # state reset at starts: the same first action again
+    assert torch.equal(a1, a2) and a1.shape == (env.num_envs, env.num_actions) and a1.abs().max() <= 1.0
+
+    # another observation layout: caught at check_env, naming the dims
+    other = {k: v + 3 for k, v in env.obs_dims.items()}
+    agent = ActorCritic(other, env.num_actions, TINY_MODEL)
+    from train_teacher import CHECKPOINT_FORMAT
+    save_checkpoint(tmp_path / "dims.pt", {"format": CHECKPOINT_FORMAT, "agent": agent.state_dict(),
+                                           "model": agent.describe()})
+    with pytest.raises(CheckpointError, match="observation"):
+        ev.load_teacher(str(tmp_path / "dims.pt"), "cpu").check_env(env)
+    # weights of another size than the description says: a shape error from load_state_checked
+    payload = torch.load(good, weights_only=True)
+    payload["model"]["cfg"]["rnn_hidden"] = 24
+    save_checkpoint(tmp_path / "shape.pt", payload)
+    with pytest.raises(CheckpointError, match="shape"):
+        ev.load_teacher(str(tmp_path / "shape.pt"), "cpu")
+
+    # the CLI: one line on stderr, exit code 2, before any env is built
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    monkeypatch.chdir(tmp_path)  # no checkpoints/teacher.pt here
+    for argv, expect in ((["--episodes-per-object", "1"], "checkpoints/teacher.pt' does not exist: train one with"),
+                         (["--checkpoint", "junk.pt"], "junk.pt"),
+                         (["--checkpoint", "shape.pt"], "shape"),
+                         (["--policy", "student", "--checkpoint", "good.pt"], "student")):
+        assert ev.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert expect in err and "\n" not in err, err
+
+
+def test_video_of_two_worlds(env, tmp_path):
+    path = ev.record_video(open_hand(env), env, str(tmp_path / "clip.mp4"), worlds=2, episodes=1, size=(64, 48))
+    assert os.path.getsize(path) > 1000
+    from PIL import Image
+
+    with Image.open(path) as im:
+        assert im.size == (64, 48)
+        frames = getattr(im, "n_frames", 1)
+        assert frames >= 5
+        im.seek(frames // 2)
+        pixels = np.asarray(im.convert("RGB"), dtype=float)
+    assert pixels.std() > 10  # a picture, not a blank frame
+
+
+def test_cli_is_deterministic_given_the_seed(manifest, ev_env, tmp_path):
+    ckpt = tmp_path / "tiny.pt"
+    tiny_checkpoint(ev_env, ckpt)
+    out = []
+    for run in ("a", "b"):
+        argv = ["--checkpoint", str(ckpt), "--manifest", manifest, "--num-envs", "2", "--episodes-per-object", "1",
+                "--bench-tosses", "none", "--device", "cpu", "--seed", "5", "--out", str(tmp_path / run), "--test"]
+        assert ev.main(argv) == 0
+        out.append(json.loads((tmp_path / run / "results.json").read_text()))
+    a, b = out
+    for r in (a, b):
+        r["meta"].pop("date"), r["meta"].pop("wall_s"), r["meta"].pop("command")
+    assert a == b
+    assert a["meta"]["num_envs"] == 2 and a["meta"]["device_name"].startswith("CPU")
+    assert a["episodes"] >= 2 and a["success_rate"] is not None
