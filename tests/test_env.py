@@ -155,6 +155,7 @@ def test_throws_pass_within_2cm_of_their_target(catch_env, monkeypatch):
         total += int((~touched).sum())
         grazed += int(touched.sum())
         misses += [float(c) for c in closest[~touched] if c > 0.02]
+    print(f"throws: {total} free, {grazed} deflected, misses {misses}")
     assert grazed <= 0.3 * 64, f"{grazed} of 64 throws were deflected before their closest approach"
     assert len(misses) <= 0.01 * total, f"{len(misses)} of {total} free throws missed their target by > 2 cm: {misses}"
 
