@@ -10,6 +10,8 @@ Contents, in order:
   5. checkpoints          - save_checkpoint (atomic), load_checkpoint (weights_only, one clear CheckpointError),
                             load_state_checked, capture/restore of every RNG as plain tensors
   6. config_from_args     - argparse from a dataclass (no CLI library on the GPU machine)
+  7. distributed helpers  - init_distributed, is_main, all_reduce_mean_/sum_, all_reduce_grads_, broadcast_module_
+                            (torchrun: one process per GPU; all of them are no-ops in a single-process run)
 
 Recurrent state is passed explicitly everywhere (never stored in a module): it is a dict
 {"actor": (S, B, H), "critic": (S, B, H)} of plain tensors, where S = rnn_layers for a GRU and 2 * rnn_layers for an
@@ -69,6 +71,8 @@ class RunningMeanStd(nn.Module):
             return
         batch_mean = x.mean(0)
         batch_var = x.var(0, unbiased=False)
+        if world_size() > 1:  # torchrun: merge every rank's batch first, so all ranks keep the same statistics
+            batch_count, batch_mean, batch_var = _global_moments(batch_count, batch_mean, batch_var)
         total = self.count + batch_count
         delta = batch_mean - self.mean
         # M2_total = M2_a + M2_b + delta^2 * n_a * n_b / n
@@ -746,3 +750,97 @@ def dataclass_from_dict(cls, d: dict):
             value = tuple(value)
         kwargs[name] = value
     return cls(**kwargs)
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 7. Distributed helpers (torchrun --nproc_per_node=N): one process per device, gradients averaged by all-reduce.
+# Every helper is a no-op when torch.distributed is not initialised, so single-process runs are unchanged.
+
+
+def init_distributed() -> tuple[int, int, int, str]:
+    """-> (rank, world_size, local_rank, device). Initialises the process group only when WORLD_SIZE > 1 (nccl on
+    CUDA, gloo on the CPU); device is cuda:LOCAL_RANK when CUDA is available, else "cpu". NCCL_NVLS_ENABLE is left
+    as the environment sets it."""
+    import torch.distributed as dist
+    ws = int(os.environ.get("WORLD_SIZE", "1"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    device = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
+    if ws > 1 and not dist.is_initialized():
+        if device.startswith("cuda"):
+            torch.cuda.set_device(local_rank)
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    return rank(), world_size(), local_rank, device
+
+
+def world_size() -> int:
+    import torch.distributed as dist
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+
+
+def rank() -> int:
+    import torch.distributed as dist
+    return dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
+
+
+def is_main() -> bool:
+    """Rank 0 (or the only process): the one that logs, checkpoints and benchmarks."""
+    return rank() == 0
+
+
+def all_reduce_sum_(t: torch.Tensor) -> torch.Tensor:
+    """In place: the sum over ranks (identity in a single process). Returns t."""
+    if world_size() > 1:
+        import torch.distributed as dist
+        dist.all_reduce(t, op=dist.ReduceOp.SUM)
+    return t
+
+
+def all_reduce_mean_(t: torch.Tensor) -> torch.Tensor:
+    """In place: the mean over ranks (identity in a single process). Returns t."""
+    if world_size() > 1:
+        all_reduce_sum_(t).div_(world_size())
+    return t
+
+
+def all_reduce_grads_(params) -> None:
+    """Average the gradients over ranks: one flat all-reduce (what DDP does, without wrapping the module, whose
+    act/evaluate/value methods are not forward()). Every rank must hold grads for the same parameters."""
+    if world_size() == 1:
+        return
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return
+    flat = all_reduce_mean_(torch.cat([g.reshape(-1) for g in grads]))
+    offset = 0
+    for g in grads:
+        g.copy_(flat[offset:offset + g.numel()].view_as(g))
+        offset += g.numel()
+
+
+def broadcast_module_(module: nn.Module, src: int = 0) -> None:
+    """Copy rank src's parameters and buffers to every rank (so all ranks start from the same network)."""
+    if world_size() == 1:
+        return
+    import torch.distributed as dist
+    with torch.no_grad():
+        for t in list(module.parameters()) + list(module.buffers()):
+            dist.broadcast(t.data, src)
+
+
+def broadcast_object(obj, src: int = 0):
+    """Rank src's picklable value on every rank (e.g. the stop decision, so all ranks leave the loop together)."""
+    if world_size() == 1:
+        return obj
+    import torch.distributed as dist
+    box = [obj]
+    dist.broadcast_object_list(box, src)
+    return box[0]
+
+
+def _global_moments(count: int, mean: torch.Tensor, var: torch.Tensor):
+    """(count, mean, biased var) of the union of every rank's batch (Chan et al.: sum of n, of n*mean, then of
+    n*var + n*(mean_i - mean)^2), in float64."""
+    n = all_reduce_sum_(torch.tensor(float(count), dtype=torch.float64, device=mean.device))
+    g_mean = all_reduce_sum_(mean * count) / n
+    m2 = all_reduce_sum_(var * count + (mean - g_mean).square() * count)
+    return n, g_mean, m2 / n

@@ -8,6 +8,9 @@ time included; the loop stops before an update that would overrun it):
     python train_teacher.py --resume runs/teacher_v1/checkpoint.pt --max-minutes 19   # counters, curves, curricula, RNG
 CPU smoke run (switches to 16 worlds and a short horizon by itself when there is no CUDA):
     python train_teacher.py --max-updates 3 --bench-every 0
+Several GPUs of one host (num_envs is per process; gradients, normalisers, KL and logged statistics are averaged over
+the ranks; rank 0 alone logs, checkpoints and benchmarks; a checkpoint resumes with any number of processes):
+    torchrun --nproc_per_node=4 train_teacher.py --name teacher_4gpu
 Every option: python train_teacher.py --help. On --resume the saved config is the default and flags override it.
 
 Layout: TeacherCfg, then the pieces in the order a PPO iteration uses them (make_env/make_agent, rollout storage,
@@ -32,9 +35,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from models import (ActorCritic, ActorCriticCfg, CheckpointError, capture_rng_state, config_from_args,
-                    dataclass_from_dict, load_checkpoint, load_state_checked, reset_hidden, restore_rng_state,
-                    save_checkpoint)
+from models import (ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
+                    all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state, config_from_args,
+                    dataclass_from_dict, init_distributed, is_main, load_checkpoint, load_state_checked, reset_hidden,
+                    restore_rng_state, save_checkpoint, world_size)
 
 
 @dataclass
@@ -42,15 +46,17 @@ class TeacherCfg:
     # --- run ---
     name: str = ""  # run directory under log_dir; "" -> teacher_<YYYYmmdd-HHMMSS>
     log_dir: str = "runs"  # parent of run directories (git-ignored)
-    seed: int = 0  # seeds python, numpy, torch before the env is built (IsaacLab #904: seeding after is too late)
-    device: str | None = None  # "cuda:0" | "cpu"; None -> cuda:0 when available, else cpu with a warning
+    seed: int = 0  # seeds python, numpy, torch before the env is built (IsaacLab #904: seeding after is too late);
+    #                rank r of a torchrun run uses seed + r for its env and action noise
+    device: str | None = None  # "cuda:0" | "cpu"; None -> cuda:0 when available, else cpu with a warning; under
+    #                            torchrun each rank uses cuda:LOCAL_RANK (or cpu)
     resume: str | None = None  # checkpoint to continue: counters, curves, optimiser, normalisers, curricula, RNG
     view: bool = False  # open the live viewer (hook only: the viewer is not written yet)
     # --- budget (both count the whole run, resumed parts included) ---
     max_minutes: float | None = 30.0  # wall-clock budget in minutes; the paper trains its teacher in about 30 min
     max_updates: int | None = None  # PPO updates; None -> no limit
     # --- rollout ---
-    num_envs: int | None = None  # parallel worlds; None -> 8192 on CUDA (paper), 16 on CPU (smoke runs)
+    num_envs: int | None = None  # parallel worlds per process; None -> 8192 on CUDA (paper), 16 on CPU (smoke runs)
     horizon: int | None = None  # rollout steps per world per update (T); None -> 32 on CUDA (LEAP_Hand_Sim), 16 on CPU
     reward_scale: float = 0.01  # rewards are multiplied by this before GAE; rl_games AllegroHand / LEAP_Hand_Sim 0.01
     bootstrap_timeouts: bool = False  # False: the time limit ends the hold phase, a true end. True: add gamma*V there
@@ -124,10 +130,10 @@ def seed_everything(seed: int) -> None:
 # Environment and agent
 
 
-def make_env(cfg: TeacherCfg):
-    """The paper's set-up (CatchEnvCfg defaults) with cfg.num_envs worlds, its RNG seeded by --seed."""
+def make_env(cfg: TeacherCfg, rank: int = 0):
+    """The paper's set-up (CatchEnvCfg defaults) with cfg.num_envs worlds, its RNG seeded by --seed + rank."""
     from env import CatchEnv, CatchEnvCfg  # imported here so this file imports (and its tests run) without Newton
-    return CatchEnv(cfg.num_envs, device=cfg.device, cfg=CatchEnvCfg(seed=cfg.seed))
+    return CatchEnv(cfg.num_envs, device=cfg.device, cfg=CatchEnvCfg(seed=cfg.seed + rank))
 
 
 def make_bench_env(cfg: TeacherCfg, env):
@@ -290,7 +296,9 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
     """cfg.epochs passes of clipped PPO over the rollout, in minibatches of whole seq_len-step sequences.
 
     Also refreshes the value normaliser (first, with this rollout's returns) and the obs normalisers (last, so the
-    gradient steps see the normalisation that collected the data: the ratio starts at exactly 1). shuffle_rng is a
+    gradient steps see the normalisation that collected the data: the ratio starts at exactly 1). Under torchrun the
+    gradients, the KL and the normaliser batches are reduced over ranks, so all ranks keep identical networks;
+    advantages are normalised per rank (as rl_games multi-GPU). shuffle_rng is a
     CPU generator of its own, so action sampling does not move the minibatch order (checkpointed with the rest).
     Returns the update's means as 0-dim device tensors; the only host syncs are the KL reads for the lr (one per epoch).
     """
@@ -350,6 +358,7 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
 
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            all_reduce_grads_(agent.parameters())  # torchrun: the mean gradient over ranks (no-op in one process)
             grad_norm = torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
             optimizer.step()
 
@@ -363,7 +372,8 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
         if cfg.lr_schedule == "adaptive":
             # rl_games AdaptiveScheduler, once per epoch on the epoch's mean KL (rl_games 'standard' schedule);
             # per minibatch would need a host sync per minibatch. This .item() is the update's one sync per epoch.
-            mean_kl = (epoch_kl / cfg.num_minibatches).item()
+            # Averaged over ranks, so every rank takes the same lr step.
+            mean_kl = all_reduce_mean_(epoch_kl / cfg.num_minibatches).item()
             for group in optimizer.param_groups:
                 if mean_kl > 2.0 * cfg.desired_kl:
                     group["lr"] = max(group["lr"] / cfg.lr_factor, cfg.lr_min)
@@ -529,6 +539,26 @@ def plot_learning_curves(rows: list[dict], path: str) -> None:
     os.replace(tmp, path)
 
 
+def reduce_stats(rollout_stats: dict, update_stats: dict) -> tuple[dict, dict]:
+    """torchrun: the rollout's counts and sums summed over ranks (so rates are global), the curriculum values and
+    update means averaged; one all-reduce. Identity in a single process."""
+    dev = rollout_stats["episodes"].device
+    sums = {k: v for k, v in rollout_stats.items() if isinstance(v, torch.Tensor)}
+    sums.update({f"episode_sums/{k}": v for k, v in rollout_stats["episode_sums"].items()})
+    means = {f"curriculum/{k}": torch.as_tensor(v, dtype=torch.float32, device=dev).mean()
+             for k, v in rollout_stats["curriculum"].items()}
+    means.update(update_stats)
+    n_sums = len(sums)
+    flat = torch.stack([v.detach().float().reshape(()) for v in list(sums.values()) + list(means.values())])
+    flat = all_reduce_sum_(flat)
+    flat[n_sums:] /= world_size()
+    out = dict(zip(list(sums) + list(means), flat.unbind()))
+    rollout = {k: out[k] for k in sums if "/" not in k}
+    rollout["episode_sums"] = {k: out[f"episode_sums/{k}"] for k in rollout_stats["episode_sums"]}
+    rollout["curriculum"] = {k: out[f"curriculum/{k}"] for k in rollout_stats["curriculum"]}
+    return rollout, {k: out[k] for k in update_stats}
+
+
 def log_row(counters: dict, rollout_stats: dict, update_stats: dict, optimizer, bench, perf: dict) -> dict:
     """The update's one log dict: device values stacked and copied to the host in a single transfer."""
     episodes = rollout_stats["episodes"]
@@ -567,45 +597,61 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
     last (the last log row), best_benchmark.
     """
     start = time.time()
+    # torchrun: one process per device; WORLD_SIZE 1 (plain python) leaves everything as it was
+    rank, world, _, rank_device = init_distributed()
+    main_rank = is_main()
+    if world > 1 and env is None and (cfg.device is None or cfg.device.startswith("cuda")):
+        cfg = dataclasses.replace(cfg, device=rank_device)  # cuda:LOCAL_RANK
     cfg = resolve_cfg(cfg, env)
-    seed_everything(cfg.seed)
-    resume = load_checkpoint(cfg.resume, cfg.device, CHECKPOINT_KEYS) if cfg.resume else None
+    seed_everything(cfg.seed + rank)  # each rank its own action noise and env RNG
+    resume = load_checkpoint(cfg.resume, cfg.device, CHECKPOINT_KEYS) if cfg.resume else None  # each rank loads it
     if resume is not None:
         run_dir = os.path.dirname(os.path.abspath(cfg.resume))
     else:
         run_dir = os.path.join(cfg.log_dir, cfg.name or time.strftime("teacher_%Y%m%d-%H%M%S"))
-    os.makedirs(run_dir, exist_ok=True)
-    write_run_info(run_dir, cfg)
+        run_dir = broadcast_object(run_dir)  # the time stamp of rank 0
+    if main_rank:
+        os.makedirs(run_dir, exist_ok=True)
+        write_run_info(run_dir, cfg)
     ckpt_path = os.path.join(run_dir, "checkpoint.pt")
 
     if env is None:
-        env = make_env(cfg)
-    if bench_env is None and cfg.bench_every > 0:
+        env = make_env(cfg, rank)
+    if bench_env is None and cfg.bench_every > 0 and main_rank:
         bench_env = make_bench_env(cfg, env)
     agent, optimizer = make_agent(cfg, env)
-    shuffle_rng = torch.Generator().manual_seed(cfg.seed)
+    broadcast_module_(agent)  # rank 0's initial weights everywhere (each rank drew its own from seed + rank)
+    shuffle_rng = torch.Generator().manual_seed(cfg.seed)  # common to all ranks: the minibatch order
     counters = {"update": 0, "env_steps": 0, "wall_s": 0.0, "best_benchmark": -1.0}
     if resume is not None:
         counters = restore_checkpoint(resume, cfg.resume, agent, optimizer, env, shuffle_rng, restore_rng=False)
+        if rank > 0 and hasattr(env, "gen"):  # the checkpoint holds rank 0's env RNG: the others draw their own
+            env.gen.manual_seed(cfg.seed + rank + 7919 * counters["update"])
     buf = make_rollout_buffer(cfg, env, agent)
     cursor = start_cursor(env, agent)  # episodes restart on resume: physics state is not checkpointed
     if resume is not None:
         # after env.reset(), so the resumed action noise continues the sequence the saved run would have drawn
-        restore_rng_state(resume["rng"])
+        if rank == 0:
+            restore_rng_state(resume["rng"])
+        else:  # only rank 0's RNG is saved: the others continue from a fresh seed (so resume works with any N)
+            seed_everything(cfg.seed + rank + 7919 * counters["update"])
         shuffle_rng.set_state(resume["rng"]["shuffle"].cpu())
     wall_before = counters["wall_s"]  # budget counts the resumed run's time too
-    viewer = attach_viewer(env, agent, cfg) if cfg.view else None
+    viewer = attach_viewer(env, agent, cfg) if cfg.view and main_rank else None
 
-    from torch.utils.tensorboard import SummaryWriter
-    writer = SummaryWriter(run_dir, purge_step=counters["env_steps"] + 1 if resume is not None else None)
-    if resume is None:
-        writer.add_text("config", "\n".join(f"    {k}: {v}" for k, v in dataclasses.asdict(cfg).items()))
-    log = CsvLog(os.path.join(run_dir, "progress.csv"), counters["update"] if resume is not None else None)
+    if main_rank:  # rank 0 alone logs and checkpoints
+        from torch.utils.tensorboard import SummaryWriter
+        writer = SummaryWriter(run_dir, purge_step=counters["env_steps"] + 1 if resume is not None else None)
+        if resume is None:
+            writer.add_text("config", "\n".join(f"    {k}: {v}" for k, v in dataclasses.asdict(cfg).items()))
+        log = CsvLog(os.path.join(run_dir, "progress.csv"), counters["update"] if resume is not None else None)
     from tqdm import tqdm
     bar = tqdm(total=cfg.max_updates, initial=counters["update"], unit="upd", dynamic_ncols=True,
-               desc=os.path.basename(run_dir))
+               desc=os.path.basename(run_dir), disable=not main_rank)
 
     def save(path=ckpt_path):
+        if not main_rank:
+            return
         save_checkpoint(path, make_checkpoint(cfg, agent, optimizer, env, shuffle_rng, counters))
         plot_learning_curves(log.rows, os.path.join(run_dir, "learning_curve.png"))
 
@@ -617,9 +663,10 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
             counters["wall_s"] = wall_before + time.time() - start
             if cfg.max_updates is not None and counters["update"] >= cfg.max_updates:
                 stopped_by = "max_updates"
-                break
-            if counters["wall_s"] + last_iteration_s > budget_s:  # stop before an update that would overrun
+            elif counters["wall_s"] + last_iteration_s > budget_s:  # stop before an update that would overrun
                 stopped_by = "max_minutes"
+            stopped_by = broadcast_object(stopped_by) if world > 1 else stopped_by  # rank 0's clock decides for all
+            if stopped_by:
                 break
             t0 = time.time()
             cursor, rollout_stats = collect_rollout(env, agent, buf, cursor, cfg, viewer)
@@ -632,15 +679,18 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
             sync()
             t2 = time.time()
             counters["update"] += 1
-            counters["env_steps"] += cfg.horizon * env.num_envs
+            counters["env_steps"] += cfg.horizon * env.num_envs * world  # all ranks' worlds
             bench = None
             if bench_env is not None and cfg.bench_every > 0 and counters["update"] % cfg.bench_every == 0:
-                bench = run_benchmark(agent, bench_env)
+                bench = run_benchmark(agent, bench_env)  # rank 0 only (the others have no bench_env)
+            rollout_stats, update_stats = reduce_stats(rollout_stats, update_stats)  # global rates and means
             t3 = time.time()
             counters["wall_s"] = wall_before + t3 - start
-            perf = {"perf/env_steps_per_s": cfg.horizon * env.num_envs / (t2 - t0), "perf/collect_s": t1 - t0,
+            perf = {"perf/env_steps_per_s": cfg.horizon * env.num_envs * world / (t2 - t0), "perf/collect_s": t1 - t0,
                     "perf/learn_s": t2 - t1, "perf/bench_s": t3 - t2}
             row = log_row(counters, rollout_stats, update_stats, optimizer, bench, perf)
+            if not main_rank:  # the others only train
+                continue
             log.append(row)
             for k, v in row.items():
                 if k != "update" and not (isinstance(v, float) and math.isnan(v)):
@@ -667,7 +717,8 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
         bar.close()
     counters["wall_s"] = wall_before + time.time() - start
     save()
-    writer.close()
+    if main_rank:
+        writer.close()
     return {"run_dir": run_dir, "checkpoint": ckpt_path, "update": counters["update"],
             "env_steps": counters["env_steps"], "wall_s": counters["wall_s"], "stopped_by": stopped_by,
             "last": row, "best_benchmark": counters["best_benchmark"]}
@@ -679,7 +730,11 @@ def main(argv: list[str]) -> dict:
         saved = load_checkpoint(cfg.resume, "cpu", ("config",))["config"]
         cfg = config_from_args(TeacherCfg, argv, defaults=dataclass_from_dict(TeacherCfg, saved))
     summary = train(cfg)
-    print(json.dumps({k: v for k, v in summary.items() if k != "last"}, indent=2))
+    if is_main():
+        print(json.dumps({k: v for k, v in summary.items() if k != "last"}, indent=2))
+    import torch.distributed as dist
+    if dist.is_initialized():
+        dist.destroy_process_group()
     return summary
 
 
