@@ -7,6 +7,9 @@ Export the student (and the teacher) policy step to ONNX:
     python train_student.py --checkpoint runs/student_v1/checkpoint.pt --export-onnx student.onnx
 CPU smoke run (a few worlds, with a warning):
     python train_student.py --max-updates 2 --teacher runs/<teacher run>/checkpoint.pt
+Several GPUs of one host (num_envs per process; gradients, the proprio normaliser and logged statistics averaged over
+ranks; rank 0 alone logs and checkpoints):
+    torchrun --nproc_per_node=4 train_student.py --name student_4gpu
 
 The worlds are stepped with the STUDENT's actions (DAgger: the student visits its own states); every step is labelled
 with the frozen teacher's action, computed from the privileged observations of the same worlds. Loss: action
@@ -29,9 +32,10 @@ from dataclasses import dataclass, field
 
 import torch
 
-from models import (ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy, capture_rng_state,
-                    config_from_args, dataclass_from_dict, load_checkpoint, load_state_checked, reset_hidden,
-                    restore_rng_state, save_checkpoint)
+from models import (ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy, all_reduce_grads_,
+                    all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state,
+                    config_from_args, dataclass_from_dict, init_distributed, is_main, load_checkpoint,
+                    load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
 
 CHECKPOINT_FORMAT = "catch-student-v1"
 # index of the object-minus-palm vector in the critic (noise-free, undelayed) observation: proprio (74), then obj pos
@@ -43,15 +47,15 @@ AUX_TARGET_SLICE = slice(74 + 13, 74 + 16)
 class StudentCfg:
     name: str = ""  # run directory under log_dir; "" -> student_<YYYYmmdd-HHMMSS>
     log_dir: str = "runs"
-    seed: int = 0
-    device: str | None = None  # None -> cuda:0 when available, else cpu with a warning
+    seed: int = 0  # torchrun rank r uses seed + r (env and action noise)
+    device: str | None = None  # None -> cuda:0 when available, else cpu with a warning; torchrun: cuda:LOCAL_RANK
     teacher: str = "checkpoints/teacher.pt"  # the frozen teacher (a train_teacher.py checkpoint)
     resume: str | None = None  # continue a student run: counters, optimiser, RNG
     checkpoint: str | None = None  # with --export-onnx: the student checkpoint to export
     export_onnx: str | None = None  # write the student policy step (and <name>_teacher.onnx) to ONNX, then exit
     max_minutes: float | None = 30.0  # wall-clock budget of the whole run, resumed time included
     max_updates: int | None = None
-    num_envs: int | None = None  # None -> 4096 on CUDA, 4 on CPU; DextrAH uses 256 per GPU at 320x240
+    num_envs: int | None = None  # per process; None -> 4096 on CUDA, 4 on CPU; DextrAH uses 256 per GPU at 320x240
     horizon: int = 32  # steps per world per update
     seq_len: int = 16  # TBPTT length in steps; rsl_rl distillation gradient_length 15
     epochs: int = 1  # passes over each rollout (DAgger: fresh on-policy data every update)
@@ -92,13 +96,15 @@ def load_teacher(path: str, device: str) -> tuple[ActorCritic, dict]:
     return teacher, payload
 
 
-def make_env(cfg: StudentCfg, teacher_payload: dict):
+def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     """Depth on, curricula frozen where the teacher ended them."""
     from env import CatchEnv, CatchEnvCfg
     env_cfg = CatchEnvCfg(depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
-                          throw_curriculum=False, object_curriculum=False, seed=cfg.seed)
+                          throw_curriculum=False, object_curriculum=False, seed=cfg.seed + rank)
     env = CatchEnv(cfg.num_envs, cfg.device, env_cfg)
     env.load_state_dict(teacher_payload["env"])  # stages as the teacher left them; they no longer move
+    if rank > 0:  # the teacher's env RNG came with the state: other ranks draw tosses of their own
+        env.gen.manual_seed(cfg.seed + rank)
     return env
 
 
@@ -160,11 +166,12 @@ def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: tor
             loss, imitation, aux = distill_loss(student, batch, teacher_std, cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            all_reduce_grads_(student.parameters())  # torchrun: mean gradient over ranks (no-op in one process)
             torch.nn.utils.clip_grad_norm_(student.parameters(), cfg.max_grad_norm)
             optimizer.step()
             stats += torch.stack([loss.detach(), imitation.detach(), aux.detach()])
             steps += 1
-    return dict(zip(("loss/total", "loss/imitation", "loss/aux"), (stats / steps).tolist()))
+    return dict(zip(("loss/total", "loss/imitation", "loss/aux"), all_reduce_mean_(stats / steps).tolist()))
 
 
 def export_onnx(student_path: str, teacher_path: str | None, out: str, device: str = "cpu") -> list[str]:
@@ -196,19 +203,25 @@ def export_onnx(student_path: str, teacher_path: str | None, out: str, device: s
 
 def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict:
     start = time.time()
+    rank, world, _, rank_device = init_distributed()  # torchrun; WORLD_SIZE 1 changes nothing
+    main_rank = is_main()
+    if world > 1 and env is None and (cfg.device is None or cfg.device.startswith("cuda")):
+        cfg = dataclasses.replace(cfg, device=rank_device)
     cfg = resolve(cfg)
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed + rank)
     if teacher is None:
         teacher, teacher_payload = load_teacher(cfg.teacher, cfg.device)
-    env = env or make_env(cfg, teacher_payload)
+    env = env or make_env(cfg, teacher_payload, rank)
     resume = load_checkpoint(cfg.resume, cfg.device, ("format", "student", "optimizer", "update")) if cfg.resume else None
     run_dir = os.path.dirname(os.path.abspath(cfg.resume)) if resume else \
-        os.path.join(cfg.log_dir, cfg.name or time.strftime("student_%Y%m%d-%H%M%S"))
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump(dataclasses.asdict(cfg), f, indent=2)
+        broadcast_object(os.path.join(cfg.log_dir, cfg.name or time.strftime("student_%Y%m%d-%H%M%S")))
+    if main_rank:
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            json.dump(dataclasses.asdict(cfg), f, indent=2)
     net_cfg = dataclasses.replace(cfg.net, depth_near=env.cfg.depth_near, depth_far=env.cfg.depth_far)
     student = StudentPolicy(env.obs_dims, env.num_actions, net_cfg).to(cfg.device)
+    broadcast_module_(student)  # rank 0's initial weights on every rank
     optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     counters = {"update": 0, "env_steps": 0, "wall_s": 0.0}
@@ -232,17 +245,23 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     cursor = {"obs": obs, "h_student": student.initial_hidden(N, dev),
               "h_teacher": teacher.initial_hidden(N, dev), "starts": torch.ones(N, dtype=torch.bool, device=dev)}
     if resume:
-        restore_rng_state(resume["rng"])
+        if rank == 0:
+            restore_rng_state(resume["rng"])
+        else:  # only rank 0's RNG is saved: the others reseed (so a checkpoint resumes with any N)
+            torch.manual_seed(cfg.seed + rank + 7919 * counters["update"])
     ckpt_path = os.path.join(run_dir, "checkpoint.pt")
     csv_path = os.path.join(run_dir, "progress.csv")
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
-    writer = SummaryWriter(run_dir)
-    bar = tqdm(total=cfg.max_updates, initial=counters["update"], unit="upd", desc=os.path.basename(run_dir))
+    writer = SummaryWriter(run_dir) if main_rank else None  # rank 0 alone logs and checkpoints
+    bar = tqdm(total=cfg.max_updates, initial=counters["update"], unit="upd", desc=os.path.basename(run_dir),
+               disable=not main_rank)
     wall_before, budget = counters["wall_s"], (cfg.max_minutes or math.inf) * 60
     rows = []
 
     def save():
+        if not main_rank:
+            return
         save_checkpoint(ckpt_path, {"format": CHECKPOINT_FORMAT, "student": student.state_dict(),
                                     "model": student.describe(), "optimizer": optimizer.state_dict(),
                                     "update": counters["update"], "env_steps": counters["env_steps"],
@@ -250,23 +269,27 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
                                     "config": dataclasses.asdict(cfg), "teacher": cfg.teacher})
 
     try:
-        while (cfg.max_updates is None or counters["update"] < cfg.max_updates) and \
-                wall_before + time.time() - start < budget:
+        # rank 0's clock decides for all ranks, so they leave the loop together
+        while broadcast_object((cfg.max_updates is None or counters["update"] < cfg.max_updates) and
+                               wall_before + time.time() - start < budget):
             t0 = time.time()
             for g in optimizer.param_groups:  # linear warm-up
                 g["lr"] = cfg.lr * min(1.0, 0.01 + counters["update"] / max(1, cfg.lr_warmup_updates))
             cursor, roll = collect(env, student, teacher, buf, cursor, cfg)
+            roll = {k: all_reduce_sum_(v) for k, v in roll.items()}  # global success rate
             stats = update(student, optimizer, buf, teacher_std, cfg, gen)
             # after the gradient steps, so the update saw the same normalisation the rollout acted with
             student.proprio_normalizer.update(buf["proprio"])
             counters["update"] += 1
-            counters["env_steps"] += T * N
+            counters["env_steps"] += T * N * world
             counters["wall_s"] = wall_before + time.time() - start
             episodes = float(roll["episodes"])
             row = {"update": counters["update"], "env_steps": counters["env_steps"], "wall_s": counters["wall_s"],
                    "success_rate": float(roll["success"]) / episodes if episodes else math.nan,
-                   "perf/env_steps_per_s": T * N / (time.time() - t0), "lr": optimizer.param_groups[0]["lr"], **stats}
+                   "perf/env_steps_per_s": T * N * world / (time.time() - t0), "lr": optimizer.param_groups[0]["lr"], **stats}
             rows.append(row)
+            if not main_rank:
+                continue
             new = not os.path.exists(csv_path)
             with open(csv_path, "a", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(row))
@@ -286,7 +309,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     finally:
         bar.close()
     save()
-    writer.close()
+    if writer is not None:
+        writer.close()
     return {"run_dir": run_dir, "checkpoint": ckpt_path, "update": counters["update"],
             "env_steps": counters["env_steps"], "wall_s": counters["wall_s"], "last": rows[-1] if rows else {}}
 
@@ -304,7 +328,11 @@ def main(argv: list[str]):
     except CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
-    print(json.dumps({k: v for k, v in summary.items() if k != "last"}, indent=2))
+    if is_main():
+        print(json.dumps({k: v for k, v in summary.items() if k != "last"}, indent=2))
+    import torch.distributed as dist
+    if dist.is_initialized():
+        dist.destroy_process_group()
     return summary
 
 

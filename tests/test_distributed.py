@@ -160,3 +160,38 @@ def test_train_two_ranks_on_catch_env(tmp_path):
     agent = tt.ActorCritic.from_description(payload["model"])
     agent.load_state_dict(payload["agent"])
     assert torch.equal(flat_state(agent), r0["params"])
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 3. The student's distillation update on synthetic sequences
+
+
+def student_worker(rank: int, port: int, out_dir: str) -> None:
+    import train_student as ts
+    from models import StudentNetCfg, StudentPolicy
+    as_torchrun(rank, port)
+    init_distributed()
+    cfg = ts.resolve(ts.StudentCfg(device="cpu", num_envs=4, num_minibatches=2, horizon=4, seq_len=2, depth_width=16,
+                                   depth_height=12))
+    T, N, A = cfg.horizon, cfg.num_envs, 3
+    torch.manual_seed(100 + rank)
+    student = StudentPolicy({"depth": (1, 12, 16), "proprio": 6}, A, StudentNetCfg())
+    broadcast_module_(student)
+    optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)
+    g = torch.Generator().manual_seed(rank)  # different data per rank
+    buf = {"depth": (torch.rand(T, N, 1, 12, 16, generator=g) * 3).half(), "proprio": torch.randn(T, N, 6, generator=g),
+           "starts": torch.zeros(T, N, dtype=torch.bool), "label": torch.randn(T, N, A, generator=g),
+           "aux_target": torch.randn(T, N, 3, generator=g),
+           "h0": torch.zeros(T // cfg.seq_len, student.trunk.state_size, N, cfg.net.rnn_hidden)}
+    stats = ts.update(student, optimizer, buf, torch.ones(A), cfg, torch.Generator().manual_seed(0))
+    student.proprio_normalizer.update(buf["proprio"])
+    torch.save({"params": flat_state(student), "label": buf["label"], "stats": stats}, os.path.join(out_dir, f"s{rank}.pt"))
+    torch.distributed.destroy_process_group()
+
+
+def test_student_update_keeps_ranks_identical(tmp_path):
+    mp.spawn(student_worker, args=(free_port(), str(tmp_path)), nprocs=WORLD, join=True)
+    r0, r1 = (torch.load(tmp_path / f"s{r}.pt") for r in range(WORLD))
+    assert not torch.equal(r0["label"], r1["label"])
+    assert torch.equal(r0["params"], r1["params"])  # weights and the merged proprio normaliser
+    assert r0["stats"] == r1["stats"]  # logged losses averaged over ranks
