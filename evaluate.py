@@ -17,14 +17,16 @@ over-represented. Then the 25 fixed benchmark tosses (assets/benchmark_tosses.js
 nominal physics, each world's first outcome), identical on every run. Actions are the policy's means; the recurrent
 state of a world is zeroed when its episode ends.
 
-Per episode, tracked on the device over all worlds at once: contacts with the hand (any robot shape, > 0.05 N) and
-their separate phases, whether the object was "in hand" (centre within cfg.hold_radius of the palm centre), whether
+Per episode, tracked on the device over all worlds at once: touches of the robot (> 0.05 N on the object from any
+robot shape, or a velocity change within a step that gravity does not explain, since the contact sensor sees only
+the last substep) and their separate phases, whether the object was "in hand" (centre within cfg.hold_radius of the palm centre), whether
 it bounced off (touched, then moving away from the palm at > 0.5 m/s beyond 0.15 m), the longest in-hand stretch,
 and the force-closure score at the first in-hand moment. Failures are classified, in this order:
     missed               never touched the robot (it may have flown through the hold radius)
     dropped_during_hold  in hand for at least half the hold period at a stretch, then lost
     ricochet             touched, never in hand: bounced away, or knocked aside / down (`bounced` tells which)
     slipped              in hand (and touched), lost before half the hold period
+    blowup               the world's physics blew up (only where the env reports it per world, info["blowup"])
 Saves among successes: recaught (>= 2 contact phases: a bounce or a fumble, then the catch) and regrasped (the
 in-hand flag went off and on again).
 
@@ -55,7 +57,7 @@ ROOT = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_CHECKPOINT = "checkpoints/teacher.pt"
 BENCHMARK_SEED = 0  # the benchmark's env RNG (observation noise, latencies) is reseeded with this: same every run
 SPEED_BINS = ((0.5, 2.0), (2.0, 4.0), (4.0, 6.0), (6.0, 8.0), (8.0, 10.0))  # m/s; the paper throws at 0.5-9 m/s
-FAILURE_CLASSES = ("missed", "ricochet", "slipped", "dropped_during_hold")
+FAILURE_CLASSES = ("missed", "ricochet", "slipped", "dropped_during_hold", "blowup")
 TOUCH_FORCE = 0.05  # N on the object from any robot shape counts as a touch (= the env's floor-contact threshold)
 BOUNCE_SPEED = 0.5  # m/s away from the palm centre, after a touch ...
 BOUNCE_DIST = 0.15  # m ... and this far from it: the object bounced off
@@ -197,6 +199,7 @@ RECORD_FIELDS = {
     "success": torch.bool, "time_out": torch.bool, "touched": torch.bool, "phases": torch.long,
     "in_hand": torch.bool, "in_hand_entries": torch.long, "bounced": torch.bool, "held_max": torch.long,
     "fc_first": torch.float32, "fc_max": torch.float32, "min_dist": torch.float32, "length": torch.float32,
+    "blowup": torch.bool,
 }
 
 
@@ -305,7 +308,9 @@ class EpisodeTracker:
                   "touched": s["touched"], "phases": s["phases"], "in_hand": s["in_hand"],
                   "in_hand_entries": s["in_hand_entries"], "bounced": s["bounced"], "held_max": s["held_max"],
                   "fc_first": s["fc_first"], "fc_max": s["fc_max"], "min_dist": s["min_dist"],
-                  "length": info["episode"]["length"]}
+                  "length": info["episode"]["length"],
+                  # per-world physics blow-ups, where the env reports them (it counts them in info["blowups"])
+                  "blowup": info.get("blowup", torch.zeros_like(info["success"]))}
         for k, v in values.items():
             self.buf[k].index_copy_(0, row, v.to(self.buf[k].dtype))
         self.count += rec.sum()
@@ -423,13 +428,14 @@ def classify(records: dict, hold_steps: int) -> np.ndarray:
     """Outcome of every record: "success" or one of FAILURE_CLASSES (see the module docstring)."""
     n = len(records["success"])
     out = np.full(n, "success", dtype=object)
-    fail = ~records["success"]
+    blowup = ~records["success"] & records["blowup"]
+    fail = ~records["success"] & ~blowup
     missed = fail & ~records["touched"]
     dropped = fail & ~missed & (records["held_max"] >= math.ceil(hold_steps / 2))
     ricochet = fail & ~missed & ~dropped & ~records["in_hand"]
     slipped = fail & ~missed & ~dropped & ~ricochet
     for name, mask in (("missed", missed), ("dropped_during_hold", dropped), ("ricochet", ricochet),
-                       ("slipped", slipped)):
+                       ("slipped", slipped), ("blowup", blowup)):
         out[mask] = name
     return out
 
@@ -641,7 +647,7 @@ def make_plots(res: dict, out_dir: str) -> list[str]:
     labels = ["all"] + names
     classes = ("success",) + FAILURE_CLASSES
     colours = {"success": "tab:green", "missed": "tab:gray", "ricochet": "tab:orange", "slipped": "tab:red",
-               "dropped_during_hold": "tab:purple"}
+               "dropped_during_hold": "tab:purple", "blowup": "black"}
     table = np.array([[sum(counts[o][c] for o in names) for c in classes]] + [[counts[o][c] for c in classes]
                                                                                  for o in names], dtype=float)
     share = table / np.maximum(table.sum(1, keepdims=True), 1)
@@ -762,9 +768,11 @@ def record_video(policy, env, path: str, worlds: int = 4, episodes: int = 2, siz
     world_ids = wp.array(np.arange(worlds, dtype=np.int32), dtype=wp.int32, device=model.device)
 
     def render() -> np.ndarray:
-        model.bvh_refit_shapes(env.physics.state_0)
-        cam.update(env.physics.state_0, transforms, rays, color_image=color, world_indices=world_ids)
-        return color.numpy().view(np.uint8).reshape(worlds, H, W, 4)[..., :3].copy()
+        # on the stream torch works on, which env.step() left after the physics: Warp's own would not wait for it
+        with torch_stream(env.device):
+            model.bvh_refit_shapes(env.physics.state_0)
+            cam.update(env.physics.state_0, transforms, rays, color_image=color, world_indices=world_ids)
+            return color.numpy().view(np.uint8).reshape(worlds, H, W, 4)[..., :3].copy()
 
     tracker = EpisodeTracker(env)
     obs = env.reset()
@@ -843,6 +851,15 @@ def _write_frames(frames: list[np.ndarray], path: str, fps: float) -> str:
     images = [Image.fromarray(f) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
     return path
+
+
+def torch_stream(device):
+    """Warp work ordered after the torch stream of `device` (a no-op on the CPU)."""
+    import contextlib
+    import warp as wp
+    if torch.device(device).type != "cuda":
+        return contextlib.nullcontext()
+    return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(torch.device(device))))
 
 
 def look_at_transform(pos, target):

@@ -9,9 +9,9 @@ In code, once per env step (it throttles itself):
     v.close()
 Training scripts: `viewer.attach(env, cfg)` reads cfg.view_host / view_port / view_worlds / view_every when present.
 
-What is drawn, per shown world (worlds are spread on a grid, `spacing` (3.5 m) apart): the scene, the planned ballistic arc
-of the world's current (or, while it waits, next) throw from env.toss_start, env.toss_vel and env.gravity, and a
-marker 1.1 m above its robot base: grey before any episode ended, then green / red for the last episode's outcome.
+What is drawn, per shown world (on a grid, `spacing` = 3.5 m apart): the scene, the planned ballistic arc of the
+world's current (or, while it waits, next) throw from env.toss_start, env.toss_vel and env.gravity, and a marker
+1.1 m above its robot base: grey before any episode ended, then green / red for the last episode's outcome.
 
 host="0.0.0.0" serves every network interface: anyone who can reach the port can watch and use the GUI. The
 default is loopback; from another machine use an ssh tunnel (ssh -L 8080:localhost:8080 <host>).
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import json
 import math
 import os
@@ -246,10 +247,14 @@ class Viewer:
         if self.recorder is not None:
             self.recorder.add(t, env.body_q[w].cpu().numpy(), variants, arcs, waiting, outcome)
         if send:
-            if self.variants is not None and not np.array_equal(variants, self.variants):
-                self.display.variants_changed()
-            self.variants = variants
-            self.display.draw(t, env.physics.state_0, arcs, waiting, outcome)
+            # Warp work of the viewer goes on torch's stream, which env.step() left after the physics
+            scope = (wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(env.device)))
+                     if env.device.type == "cuda" else contextlib.nullcontext())
+            with scope:
+                if self.variants is not None and not np.array_equal(variants, self.variants):
+                    self.display.variants_changed()
+                self.variants = variants
+                self.display.draw(t, env.physics.state_0, arcs, waiting, outcome)
             self.last_draw = now
 
     def close(self) -> None:
