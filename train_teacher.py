@@ -51,7 +51,7 @@ class TeacherCfg:
     device: str | None = None  # "cuda:0" | "cpu"; None -> cuda:0 when available, else cpu with a warning; under
     #                            torchrun each rank uses cuda:LOCAL_RANK (or cpu)
     resume: str | None = None  # checkpoint to continue: counters, curves, optimiser, normalisers, curricula, RNG
-    view: bool = False  # open the live viewer (hook only: the viewer is not written yet)
+    view: bool = False  # serve the live simulation in the browser (viewer.py, viser on 127.0.0.1:8080)
     # --- budget (both count the whole run, resumed parts included) ---
     max_minutes: float | None = 30.0  # wall-clock budget in minutes; the paper trains its teacher in about 30 min
     max_updates: int | None = None  # PPO updates; None -> no limit
@@ -153,10 +153,9 @@ def make_agent(cfg: TeacherCfg, env) -> tuple[ActorCritic, torch.optim.Optimizer
 
 
 def attach_viewer(env, agent, cfg: TeacherCfg):
-    """--view hook. The live viewer (viser) comes later: it should return an object with .update(env) that the
-    rollout calls once per step (and may throttle itself). Until then, --view only warns."""
-    warnings.warn("--view: the viewer is not written yet; training without it")
-    return None
+    """--view: a browser viewer of a handful of worlds (viewer.py); the rollout calls .update(env, done, info)."""
+    import viewer
+    return viewer.attach(env, cfg)
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -248,7 +247,7 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
         ep_length.masked_fill_(done, 0.0)
         starts = done.clone()  # the env may reuse its `done` buffer next step
         if viewer is not None:
-            viewer.update(env)
+            viewer.update(env, done, info)
 
     # Bootstrap value of the state after the last step. Its new critic state is discarded: the next rollout's
     # first act() recomputes it from `hidden` (rsl_rl PR #206 is the bug of keeping it).
