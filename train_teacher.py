@@ -176,6 +176,9 @@ def make_rollout_buffer(cfg: TeacherCfg, env, agent: ActorCritic) -> dict:
         "rewards": torch.zeros(T, N, device=dev),  # env reward * reward_scale
         "dones": torch.zeros(T, N, dtype=torch.bool, device=dev),  # episode ended at step t (terminal or time-out)
         "time_outs": torch.zeros(T, N, dtype=torch.bool, device=dev),
+        # False where the world waited for its throw (env info["waiting"]): the action had no effect, so it is
+        # left out of the policy loss
+        "acted": torch.ones(T, N, dtype=torch.bool, device=dev),
         "last_value": torch.zeros(N, device=dev),  # V(s_T) for the bootstrap
         # "advantages", "returns": (T, N), set from compute_gae() before ppo_update()
     }
@@ -231,6 +234,8 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
         buf["rewards"][t].copy_(reward * cfg.reward_scale)
         buf["dones"][t].copy_(done)
         buf["time_outs"][t].copy_(info["time_out"])
+        if "waiting" in info:
+            buf["acted"][t].copy_(~info["waiting"])
 
         ep_return += reward
         ep_length += 1
@@ -316,6 +321,7 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
     starts = to_sequences(rollout["episode_starts"])
     actions = to_sequences(rollout["actions"])
     old_log_probs = to_sequences(rollout["log_probs"])
+    acted = to_sequences(rollout["acted"]).float() if "acted" in rollout else torch.ones_like(old_log_probs)
     advantages = to_sequences(rollout["advantages"])
     advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)  # whole-batch, as rl_games
     returns = to_sequences(rollout["returns"])
@@ -337,8 +343,10 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
             log_ratio = ev.log_prob - old_log_probs[:, idx]
             ratio = log_ratio.exp()
             adv = advantages[:, idx]
-            # L_clip = E[max(-A r, -A clip(r, 1-eps, 1+eps))]
-            policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+            # L_clip = E[max(-A r, -A clip(r, 1-eps, 1+eps))], over the steps whose action reached the robot
+            mask = acted[:, idx]
+            clipped = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
+            policy_loss = (clipped * mask).sum() / mask.sum().clamp_min(1.0)
             value_n = agent.normalize_value(ev.value)
             value_err = (value_n - returns_n[:, idx]).square()
             if cfg.value_clip is not None:
