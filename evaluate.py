@@ -19,9 +19,9 @@ state of a world is zeroed when its episode ends.
 
 Per episode, tracked on the device over all worlds at once: touches of the robot (> 0.05 N on the object from any
 robot shape, or a velocity change within a step that gravity does not explain, since the contact sensor sees only
-the last substep) and their separate phases, whether the object was "in hand" (centre within cfg.hold_radius of the palm centre), whether
-it bounced off (touched, then moving away from the palm at > 0.5 m/s beyond 0.15 m), the longest in-hand stretch,
-and the force-closure score at the first in-hand moment. Failures are classified, in this order:
+the last substep) and their separate phases, whether the object was "in hand" (centre within cfg.hold_radius of the
+palm centre), whether it bounced off (touched, then moving away from the palm at > 0.5 m/s beyond 0.15 m), the
+longest in-hand stretch, and the force-closure score at the first in-hand moment. Failures are classified, in order:
     missed               never touched the robot (it may have flown through the hold radius)
     dropped_during_hold  in hand for at least half the hold period at a stretch, then lost
     ricochet             touched, never in hand: bounced away, or knocked aside / down (`bounced` tells which)
@@ -32,7 +32,8 @@ in-hand flag went off and on again).
 
 Outputs in --out (default results/train or results/novel): results.json, results.md, success_vs_speed.png (both
 splits when the other split's results.json sits in a sibling folder), success_per_object.png, failures.png.
-The student policy plugs in through load_student() (not written yet: --policy student says so and exits with 2).
+`--policy student` loads a train_student.py checkpoint (load_student) and turns the env's depth camera on at the
+student's image size.
 """
 from __future__ import annotations
 
@@ -67,7 +68,7 @@ KICK_SPEED = 0.1  # m/s of velocity change beyond gravity's within one control s
 @dataclass
 class EvalArgs:
     checkpoint: str = DEFAULT_CHECKPOINT  # policy checkpoint (train_teacher.py writes runs/<name>/best.pt)
-    policy: str = "teacher"  # "teacher" | "student" (the student loader is a stub until train_student.py exists)
+    policy: str = "teacher"  # "teacher" (train_teacher.py checkpoint) | "student" (train_student.py, depth camera)
     novel: bool = False  # evaluate the 18 novel objects (CatchEnvCfg(split="novel")) instead of the 12 training ones
     manifest: str | None = None  # object manifest; None -> the project's (assets/objects/manifest.json)
     out: str | None = None  # output folder; None -> results/train or results/novel
@@ -157,6 +158,12 @@ def check_agent_fits(desc: dict, env, path: str) -> None:
                               f"{env.num_actions}")
 
 
+def _require(payload: dict, path: str, keys: tuple[str, ...]) -> None:
+    missing = [k for k in keys if k not in payload]
+    if missing:
+        raise CheckpointError(f"checkpoint {path!r} lacks keys {missing} (has {sorted(payload)})")
+
+
 def load_teacher(path: str, device) -> RecurrentPolicy:
     """A train_teacher.py checkpoint -> deterministic policy (check it against the env with .check_env(env)).
     Raises CheckpointError with one clear line."""
@@ -165,10 +172,11 @@ def load_teacher(path: str, device) -> RecurrentPolicy:
         raise CheckpointError(f"checkpoint {path!r} does not exist: train one with `python train_teacher.py --name "
                               f"teacher_v1`, then copy runs/teacher_v1/best.pt to {DEFAULT_CHECKPOINT} or pass "
                               "--checkpoint runs/teacher_v1/best.pt")
-    payload = load_checkpoint(path, "cpu", ("format", "agent", "model"))
+    payload = load_checkpoint(path, "cpu", ("format",))
     if payload["format"] != CHECKPOINT_FORMAT:
         raise CheckpointError(f"checkpoint {path!r} has format {payload['format']!r}, expected {CHECKPOINT_FORMAT!r} "
-                              "(a teacher checkpoint from train_teacher.py)")
+                              "(a teacher checkpoint from train_teacher.py; students take --policy student)")
+    _require(payload, path, ("agent", "model"))
     try:
         agent = ActorCritic.from_description(payload["model"])
     except (ValueError, KeyError, TypeError) as e:
@@ -178,12 +186,57 @@ def load_teacher(path: str, device) -> RecurrentPolicy:
     return RecurrentPolicy(agent.to(device), path)
 
 
-def load_student(path: str, device):
-    """The depth student's loader: point this at train_student.py's checkpoint once it exists. It must return a
-    callable policy(obs, env, starts) -> actions with a check_env(env) method (a RecurrentPolicy around the student's
-    ActorCritic with its depth encoder fits). The student env needs CatchEnvCfg(depth=True): see make_env_cfg()."""
-    raise CheckpointError(f"--policy student: the student policy is not written yet (no train_student.py), so "
-                          f"{path!r} cannot be loaded; evaluate a teacher with --policy teacher")
+class StudentRecurrentPolicy:
+    """The depth student (models.StudentPolicy): action means from obs["depth"] and obs["proprio"], its GRU state
+    zeroed at the first observation of each episode."""
+
+    def __init__(self, student, path: str = ""):
+        self.student = student.eval()
+        self.path = path
+        self.hidden = None
+
+    def env_overrides(self) -> dict:
+        """The CatchEnvCfg fields the student's inputs need: the depth camera at its trained size and range."""
+        _, h, w = self.student.obs_dims["depth"]
+        cfg = self.student.cfg
+        return {"depth": True, "depth_width": int(w), "depth_height": int(h), "depth_near": cfg.depth_near,
+                "depth_far": cfg.depth_far}
+
+    def check_env(self, env) -> None:
+        dims = self.student.obs_dims
+        env_depth = tuple(env.obs_dims.get("depth", ())) or None
+        if env_depth != tuple(dims["depth"]) or env.obs_dims.get("proprio") != dims["proprio"] or \
+                env.num_actions != self.student.num_actions:
+            raise CheckpointError(f"student checkpoint {self.path!r} needs depth {tuple(dims['depth'])}, proprio "
+                                  f"{dims['proprio']} and {self.student.num_actions} actions; the env has depth "
+                                  f"{env_depth}, proprio {env.obs_dims.get('proprio')}, {env.num_actions} actions "
+                                  "(build it with CatchEnvCfg(**policy.env_overrides()))")
+
+    @torch.no_grad()
+    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        if self.hidden is None or self.hidden.shape[1] != env.num_envs:
+            self.hidden = self.student.initial_hidden(env.num_envs, starts.device)
+        self.hidden = reset_hidden(self.hidden, starts)
+        action, _, self.hidden = self.student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, self.hidden)
+        return action.clamp(-1.0, 1.0)
+
+
+def load_student(path: str, device) -> StudentRecurrentPolicy:
+    """A train_student.py checkpoint -> deterministic depth policy. Raises CheckpointError with one clear line."""
+    from models import StudentPolicy
+    from train_student import CHECKPOINT_FORMAT as STUDENT_FORMAT
+    payload = load_checkpoint(path, "cpu", ("format",))
+    if payload["format"] != STUDENT_FORMAT:
+        raise CheckpointError(f"checkpoint {path!r} has format {payload['format']!r}, expected {STUDENT_FORMAT!r} "
+                              "(a student checkpoint from train_student.py; teachers take --policy teacher)")
+    _require(payload, path, ("student", "model"))
+    try:
+        student = StudentPolicy.from_description(payload["model"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"checkpoint {path!r}: its 'model' description does not build a StudentPolicy: "
+                              f"{type(e).__name__}: {e}") from None
+    load_state_checked(student, payload["student"], path, "student")
+    return StudentRecurrentPolicy(student.to(device), path)
 
 
 POLICY_LOADERS = {"teacher": load_teacher, "student": load_student}
@@ -890,14 +943,15 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def make_env_cfg(args: EvalArgs, split: str, toss_file: str | None = None):
-    """The evaluation's CatchEnvCfg: the paper's randomisation, curricula off (full throw ranges, every object)."""
+def make_env_cfg(args: EvalArgs, split: str, toss_file: str | None = None, policy=None):
+    """The evaluation's CatchEnvCfg: the paper's randomisation, curricula off (full throw ranges, every object),
+    plus what the policy's inputs need (the student's depth camera)."""
     from env import CatchEnvCfg
     kw = dict(split=split, throw_curriculum=False, object_curriculum=False, seed=args.seed, toss_file=toss_file)
     if args.manifest and toss_file is None:  # the benchmark tosses name the project's objects: its own manifest
         kw["manifest"] = args.manifest
-    if args.policy == "student":
-        kw["depth"] = True
+    if hasattr(policy, "env_overrides"):
+        kw.update(policy.env_overrides())
     return CatchEnvCfg(**kw)
 
 
@@ -929,13 +983,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from env import CatchEnv
-    env = CatchEnv(args.num_envs, device, make_env_cfg(args, split))
+    env = CatchEnv(args.num_envs, device, make_env_cfg(args, split, policy=policy))
     bench_env = None
     if bench_tosses:
         with open(bench_tosses) as f:
             count = len(json.load(f)["tosses"])
         # the benchmark tosses are the training objects': they run on them whatever --novel / --manifest say
-        bench_env = CatchEnv(count, device, make_env_cfg(args, "train", toss_file=bench_tosses))
+        bench_env = CatchEnv(count, device, make_env_cfg(args, "train", toss_file=bench_tosses, policy=policy))
     try:
         for e in (env, bench_env):
             if e is not None:

@@ -239,6 +239,29 @@ def test_checkpoint_loading_and_clear_errors(env, tmp_path, capsys, monkeypatch)
         assert expect in err and "\n" not in err, err
 
 
+def test_student_checkpoint_loads_and_asks_for_its_depth_camera(env, tmp_path):
+    from models import StudentNetCfg, StudentPolicy
+    from train_student import CHECKPOINT_FORMAT as STUDENT_FORMAT
+
+    dims = {"depth": (1, 24, 32), "proprio": env.obs_dims["proprio"]}
+    student = StudentPolicy(dims, env.num_actions, StudentNetCfg(cnn_channels=(4, 8), cnn_features=16, rnn_hidden=16,
+                                                                 mlp_hidden=(16,)))
+    save_checkpoint(tmp_path / "student.pt", {"format": STUDENT_FORMAT, "student": student.state_dict(),
+                                              "model": student.describe()})
+    policy = ev.load_student(str(tmp_path / "student.pt"), "cpu")
+    assert policy.env_overrides()["depth"] is True
+    assert (policy.env_overrides()["depth_height"], policy.env_overrides()["depth_width"]) == (24, 32)
+    with pytest.raises(CheckpointError, match="depth"):
+        policy.check_env(env)  # the module env renders no depth
+    obs = {"depth": torch.rand(env.num_envs, 1, 24, 32) * 3, "proprio": torch.randn(env.num_envs, dims["proprio"])}
+    starts = torch.ones(env.num_envs, dtype=torch.bool)
+    a = policy(obs, env, starts)
+    assert a.shape == (env.num_envs, env.num_actions) and torch.equal(a, policy(obs, env, starts))
+    tiny_checkpoint(env, tmp_path / "teacher.pt")
+    with pytest.raises(CheckpointError, match="expected 'catch-student-v1'"):
+        ev.load_student(str(tmp_path / "teacher.pt"), "cpu")
+
+
 def test_video_of_two_worlds(env, tmp_path):
     path = ev.record_video(open_hand(env), env, str(tmp_path / "clip.mp4"), worlds=2, episodes=1, size=(64, 48))
     assert os.path.getsize(path) > 1000
