@@ -110,7 +110,9 @@ class CatchEnvCfg:
     hold_radius: float = 0.12  # m, object centre within this of the palm centre counts as in the hand
     floor_contact_force: float = 0.05  # N from the floor on the object ends the episode
     max_range: float = 3.5  # m from the base: beyond, the object has left
-    blowup_speed: float = 50.0  # m/s or rad/s on any joint: the world is reset and counted
+    blowup_speed: float = 50.0  # rad/s on any robot joint (6x the fastest real joint): the world is reset and counted
+    blowup_object_speed: float = 30.0  # m/s of the object (3x the fastest throw)
+    blowup_object_spin: float = 500.0  # rad/s of the object: a small object struck by a finger can spin ~80 rad/s
     # --- rewards (paper Table I scales live in rewards.REWARD_SCALES)
     mu_force_closure: float = 0.8  # friction used by the force-closure test (= scene.OBJECT_MU)
     torsional_mu: float = 0.005  # m, soft-finger torsion of the LEAP pads
@@ -376,6 +378,7 @@ class CatchEnv:
         if self.toss_list is not None:  # replayed tosses: the same noise and latencies on every replay
             self.gen.manual_seed(self.cfg.seed)
         with self._on_stream():
+            self.act_hist.zero_()  # no action of an earlier run may reach this one through the latency buffer
             all_worlds = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
             self._begin_wait(all_worlds)
             self._refresh(force=True)
@@ -505,7 +508,9 @@ class CatchEnv:
         ok = self.success(dist, floor_contact)
 
         finite = torch.isfinite(self.q).all(-1) & torch.isfinite(self.qd).all(-1)
-        blowup = ~finite | (self.qd.abs().amax(-1) > cfg.blowup_speed)
+        blowup = (~finite | (self.qd[:, :22].abs().amax(-1) > cfg.blowup_speed)
+                  | (self.qd[:, 22:25].norm(dim=-1) > cfg.blowup_object_speed)
+                  | (self.qd[:, 25:28].norm(dim=-1) > cfg.blowup_object_spin))
         was_waiting = self.waiting.clone()
         terms = self.reward_terms(actions, (palm_pos, palm_normal, tip_pos, obj_pos), dist)
         # a world that blew up earns nothing this step, and its NaNs must not reach the learner
@@ -527,6 +532,7 @@ class CatchEnv:
             "time_out": time_out & done,
             "success": success,
             "blowups": blowup.sum(),
+            "blowup": blowup,  # per world: reset this step because its physics went non-finite or too fast
             "episode": {k: v.clone() for k, v in self.episode_sums.items()},
             "object": self.variant_object[self.variant].clone(),
             "scale": self.variant_scale[self.variant].clone(),
@@ -554,7 +560,11 @@ class CatchEnv:
         self._cur_s += (success & unlocked).sum()
 
     def _fold_curriculum(self):
-        n, s = int(self._cur_n.item()), float(self._cur_s.item())  # the refresh's one host sync
+        counts = torch.stack([self._cur_n, self._cur_s])
+        if self._curriculum_is_global():
+            # torchrun: every rank's env advances on the success rate of all ranks' episodes, in lockstep
+            torch.distributed.all_reduce(counts)
+        n, s = int(counts[0].item()), float(counts[1].item())  # the refresh's one host sync
         self._cur_n.zero_()
         self._cur_s.zero_()
         if n == 0:
@@ -575,6 +585,14 @@ class CatchEnv:
             self.throw_stage = min(1.0, self.throw_stage + cfg.throw_stage_step)
             self.stage_episodes = 0
             self.success_ema *= 0.8
+
+    def _curriculum_is_global(self) -> bool:
+        """Under torch.distributed, a training env (curricula on, no replayed tosses) shares its episode counts with
+        the other ranks' training envs; every rank must then step its env the same number of times (they do)."""
+        cfg = self.cfg
+        return (torch.distributed.is_available() and torch.distributed.is_initialized()
+                and torch.distributed.get_world_size() > 1 and self.toss_list is None
+                and (cfg.throw_curriculum or cfg.object_curriculum))
 
     def _begin_wait(self, worlds: torch.Tensor):
         """Worlds that ended: park the object far above, return the robot to its start pose, plan the
@@ -717,7 +735,9 @@ class CatchEnv:
         gains = span(cfg.pd_gain_range, N, 1)
         self.ke_view[:] = torch.where(w.unsqueeze(-1), self.nominal_ke * gains, self.ke_view)
         self.kd_view[:] = torch.where(w.unsqueeze(-1), self.nominal_kd * gains, self.kd_view)
-        if not replay:
+        if replay:  # replayed tosses fly under nominal gravity, as they were drawn
+            self.gravity = torch.where(w.unsqueeze(-1), torch.tensor([0.0, 0.0, -9.81], device=dev), self.gravity)
+        else:
             grav = torch.tensor([0.0, 0.0, -9.81], device=dev) + cfg.gravity_noise * torch.randn(N, 3, device=dev, generator=g)
             self.gravity = torch.where(w.unsqueeze(-1), grav, self.gravity)
             # the toss was planned under the old gravity: re-solve its velocity under the new one
