@@ -46,7 +46,7 @@ def bench_scene(num_worlds: int, device: str, substeps: int, dt: float, steps: i
     physics = scene.Physics(sc, dt=dt, substeps=substeps)
     wp.synchronize_device(device)
     solver_init_s = time.perf_counter() - t0
-    model, nq, nd = sc.model, sc.coords_per_world, sc.dofs_per_world
+    model, nq = sc.model, sc.coords_per_world
     rng = np.random.default_rng(0)
 
     # every world: underhand pose, a random variant, the object 10 cm above its palm

@@ -27,12 +27,11 @@ refresh), none otherwise.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -204,7 +203,7 @@ class CatchEnv:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         wp.config.enable_backward = False
-        self.num_envs = N = num_envs
+        self.num_envs = num_envs
         self.device = torch.device(device)
         self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
         self.stream = torch.cuda.Stream(self.device) if self.device.type == "cuda" else None
@@ -482,7 +481,7 @@ class CatchEnv:
     # step internals
     # ------------------------------------------------------------------------------------------
     def _apply_actions(self, actions: torch.Tensor):
-        cfg, N = self.cfg, self.num_envs
+        cfg = self.cfg
         self.act_hist[self.t % self.hist_len] = actions
         idx = (self.t - self.act_latency) % self.hist_len
         delayed = self.act_hist[idx, self.arange]
@@ -921,7 +920,6 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     if env.device.type == "cuda":
         torch.cuda.synchronize()
     t0 = time.perf_counter()
-    dones, blowups = 0, 0
     done_acc = torch.zeros((), device=env.device)
     for _ in range(steps):
         _, _, done, info = env.step(torch.rand(num_envs, env.num_actions, device=env.device, generator=gen) * 2 - 1)

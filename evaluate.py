@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from models import ActorCritic, CheckpointError, config_from_args, load_checkpoint, load_state_checked, reset_hidden
+from models import ActorCritic, CheckpointError, config_from_args, load_policy, reset_hidden
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_CHECKPOINT = "checkpoints/teacher.pt"
@@ -158,31 +158,14 @@ def check_agent_fits(desc: dict, env, path: str) -> None:
                               f"{env.num_actions}")
 
 
-def _require(payload: dict, path: str, keys: tuple[str, ...]) -> None:
-    missing = [k for k in keys if k not in payload]
-    if missing:
-        raise CheckpointError(f"checkpoint {path!r} lacks keys {missing} (has {sorted(payload)})")
-
-
 def load_teacher(path: str, device) -> RecurrentPolicy:
     """A train_teacher.py checkpoint -> deterministic policy (check it against the env with .check_env(env)).
     Raises CheckpointError with one clear line."""
-    from train_teacher import CHECKPOINT_FORMAT
     if not os.path.isfile(path) and os.path.normpath(path) == os.path.normpath(DEFAULT_CHECKPOINT):
         raise CheckpointError(f"checkpoint {path!r} does not exist: train one with `python train_teacher.py --name "
                               f"teacher_v1`, then copy runs/teacher_v1/best.pt to {DEFAULT_CHECKPOINT} or pass "
                               "--checkpoint runs/teacher_v1/best.pt")
-    payload = load_checkpoint(path, "cpu", ("format",))
-    if payload["format"] != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"checkpoint {path!r} has format {payload['format']!r}, expected {CHECKPOINT_FORMAT!r} "
-                              "(a teacher checkpoint from train_teacher.py; students take --policy student)")
-    _require(payload, path, ("agent", "model"))
-    try:
-        agent = ActorCritic.from_description(payload["model"])
-    except (ValueError, KeyError, TypeError) as e:
-        raise CheckpointError(f"checkpoint {path!r}: its 'model' description does not build an ActorCritic: "
-                              f"{type(e).__name__}: {e}") from None
-    load_state_checked(agent, payload["agent"], path, "agent")
+    agent, _ = load_policy(path, "cpu", "teacher")
     return RecurrentPolicy(agent.to(device), path)
 
 
@@ -223,19 +206,7 @@ class StudentRecurrentPolicy:
 
 def load_student(path: str, device) -> StudentRecurrentPolicy:
     """A train_student.py checkpoint -> deterministic depth policy. Raises CheckpointError with one clear line."""
-    from models import StudentPolicy
-    from train_student import CHECKPOINT_FORMAT as STUDENT_FORMAT
-    payload = load_checkpoint(path, "cpu", ("format",))
-    if payload["format"] != STUDENT_FORMAT:
-        raise CheckpointError(f"checkpoint {path!r} has format {payload['format']!r}, expected {STUDENT_FORMAT!r} "
-                              "(a student checkpoint from train_student.py; teachers take --policy teacher)")
-    _require(payload, path, ("student", "model"))
-    try:
-        student = StudentPolicy.from_description(payload["model"])
-    except (ValueError, KeyError, TypeError) as e:
-        raise CheckpointError(f"checkpoint {path!r}: its 'model' description does not build a StudentPolicy: "
-                              f"{type(e).__name__}: {e}") from None
-    load_state_checked(student, payload["student"], path, "student")
+    student, _ = load_policy(path, "cpu", "student")
     return StudentRecurrentPolicy(student.to(device), path)
 
 

@@ -623,6 +623,32 @@ def restore_rng_state(state: dict) -> None:
     random.setstate((py["version"], tuple(int(x) for x in py["state"].tolist()), py["gauss_next"]))
 
 
+TEACHER_FORMAT = "catch-teacher-v1"  # train_teacher.py checkpoints
+STUDENT_FORMAT = "catch-student-v1"  # train_student.py checkpoints
+
+
+def load_policy(path: str | os.PathLike, device: torch.device | str, kind: str) -> tuple[nn.Module, dict]:
+    """A teacher (ActorCritic) or student (StudentPolicy) rebuilt from its checkpoint, on `device`, and the payload.
+    kind: "teacher" | "student". Raises one CheckpointError naming the path and what is wrong."""
+    fmt, weights, cls = {"teacher": (TEACHER_FORMAT, "agent", ActorCritic),
+                         "student": (STUDENT_FORMAT, "student", StudentPolicy)}[kind]
+    payload = load_checkpoint(path, device, ("format",))
+    if payload["format"] != fmt:
+        other = "student" if kind == "teacher" else "teacher"
+        raise CheckpointError(f"checkpoint {str(path)!r} has format {payload['format']!r}, expected {fmt!r} "
+                              f"(a {kind} checkpoint; is this a {other}'s?)")
+    missing = [k for k in (weights, "model") if k not in payload]
+    if missing:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks keys {missing} (has {sorted(payload)})")
+    try:
+        policy = cls.from_description(payload["model"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"checkpoint {str(path)!r}: its 'model' description does not build a {cls.__name__}: "
+                              f"{type(e).__name__}: {e}") from None
+    load_state_checked(policy, payload[weights], str(path), kind)
+    return policy.to(device), payload
+
+
 # ----------------------------------------------------------------------------------------------------------------------
 # 6. Command line from a dataclass (argparse only: the GPU machine has no tyro)
 

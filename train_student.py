@@ -27,17 +27,16 @@ import math
 import os
 import sys
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import torch
 
-from models import (ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy, all_reduce_grads_,
-                    all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state,
-                    config_from_args, dataclass_from_dict, init_distributed, is_main, load_checkpoint,
+from models import (STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
+                    all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
+                    capture_rng_state, config_from_args, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
 
-CHECKPOINT_FORMAT = "catch-student-v1"
+CHECKPOINT_FORMAT = STUDENT_FORMAT
 # index of the object-minus-palm vector in the critic (noise-free, undelayed) observation: proprio (74), then obj pos
 # (3), quat (4), lin vel (3), ang vel (3), then obj - palm (3); see CatchEnv._observe
 AUX_TARGET_SLICE = slice(74 + 13, 74 + 16)
@@ -87,11 +86,9 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
 
 def load_teacher(path: str, device: str) -> tuple[ActorCritic, dict]:
     """The frozen teacher and its checkpoint (for the curriculum state). Raises CheckpointError."""
-    payload = load_checkpoint(path, device, ("format", "agent", "model", "env"))
-    if payload["format"] != "catch-teacher-v1":
-        raise CheckpointError(f"{path!r} is not a teacher checkpoint (format {payload['format']!r})")
-    teacher = ActorCritic.from_description(payload["model"]).to(device)
-    load_state_checked(teacher, payload["agent"], path, "teacher")
+    teacher, payload = load_policy(path, device, "teacher")
+    if "env" not in payload:
+        raise CheckpointError(f"teacher checkpoint {path!r} lacks its env (curriculum) state")
     teacher.eval().requires_grad_(False)
     return teacher, payload
 
@@ -176,11 +173,8 @@ def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: tor
 
 def export_onnx(student_path: str, teacher_path: str | None, out: str, device: str = "cpu") -> list[str]:
     """Student (and teacher) policy step to ONNX: inputs, hidden in -> action, hidden out. Returns written paths."""
-    payload = load_checkpoint(student_path, device, ("format", "student", "model"))
-    if payload["format"] != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{student_path!r} is not a student checkpoint (format {payload['format']!r})")
-    student = StudentPolicy.from_description(payload["model"]).to(device).eval()
-    load_state_checked(student, payload["student"], student_path, "student")
+    student, _ = load_policy(student_path, device, "student")
+    student.eval()
     d = student.obs_dims
     h0 = student.initial_hidden(2, device)
     written = []

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from models import (ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
+from models import (TEACHER_FORMAT, ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
                     all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state, config_from_args,
                     dataclass_from_dict, init_distributed, is_main, load_checkpoint, load_state_checked, reset_hidden,
                     restore_rng_state, save_checkpoint, world_size)
@@ -88,7 +88,7 @@ class TeacherCfg:
     model: ActorCriticCfg = field(default_factory=ActorCriticCfg)
 
 
-CHECKPOINT_FORMAT = "catch-teacher-v1"
+CHECKPOINT_FORMAT = TEACHER_FORMAT
 CHECKPOINT_KEYS = ("format", "agent", "model", "optimizer", "env", "update", "env_steps", "wall_s", "rng", "config")
 
 
