@@ -331,6 +331,9 @@ class CatchEnv:
         self.throw_stage = float(cfg.throw_stage_start if cfg.throw_curriculum else 1.0)
         self.objects_unlocked = int(min(cfg.objects_start, len(objects)) if cfg.object_curriculum else len(objects))
         self.success_ema = 0.0
+        # finished / successful episodes of the unlocked objects since the last refresh (device counters)
+        self._cur_n = torch.zeros((), device=dev)
+        self._cur_s = torch.zeros((), device=dev)
         self.stage_episodes = 0
         self.total_episodes = 0
         self.total_blowups = 0
@@ -551,9 +554,6 @@ class CatchEnv:
     def _update_curriculum(self, ended: torch.Tensor, success: torch.Tensor, obj: torch.Tensor):
         """Running success rates of finished episodes; stages advance as thresholds are crossed.
         Kept as device tensors between refreshes and folded into floats there (no sync per step)."""
-        if not hasattr(self, "_cur_n"):
-            self._cur_n = torch.zeros((), device=self.device)
-            self._cur_s = torch.zeros((), device=self.device)
         unlocked = obj < self.objects_unlocked
         self._cur_n += (ended & unlocked).sum()
         self._cur_s += (success & unlocked).sum()
@@ -694,8 +694,7 @@ class CatchEnv:
 
     def _refresh(self, force: bool = False):
         """Give every waiting world its object and randomised parameters, then launch its throw."""
-        if hasattr(self, "_cur_n"):
-            self._fold_curriculum()
+        self._fold_curriculum()
         waiting = self.waiting
         if not force and not bool(waiting.any().item()):
             return
@@ -728,9 +727,10 @@ class CatchEnv:
         nr = self.nominal_robot_mass.shape[1]
         self.body_mass_view[:, :nr] = torch.where(w.unsqueeze(-1), self.nominal_robot_mass * rm.unsqueeze(-1), self.body_mass_view[:, :nr])
         self.body_inv_mass_view[:, :nr] = 1.0 / self.body_mass_view[:, :nr].clamp_min(1e-9)
-        ri = self.nominal_robot_inertia * self.robot_mass_scale.view(N, 1, 1, 1)
-        self.body_inertia_view[:, :nr] = ri
-        self.body_inv_inertia_view[:, :nr] = torch.linalg.inv(ri + 1e-12 * torch.eye(3, device=dev))
+        ri = self.nominal_robot_inertia * rm.view(N, 1, 1, 1)
+        wi = w.view(N, 1, 1, 1)
+        self.body_inertia_view[:, :nr] = torch.where(wi, ri, self.body_inertia_view[:, :nr])
+        self.body_inv_inertia_view[:, :nr] = torch.where(wi, torch.linalg.inv(ri), self.body_inv_inertia_view[:, :nr])
         gains = span(cfg.pd_gain_range, N, 1)
         self.ke_view[:] = torch.where(w.unsqueeze(-1), self.nominal_ke * gains, self.ke_view)
         self.kd_view[:] = torch.where(w.unsqueeze(-1), self.nominal_kd * gains, self.kd_view)
