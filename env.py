@@ -309,7 +309,13 @@ class CatchEnv:
         self.obj_mass = z(N)
         self.obj_mu = z(N)
         self.robot_mass_scale = torch.ones(N, device=dev)
-        self.gravity = torch.tensor([0.0, 0.0, -9.81], device=dev).repeat(N, 1)
+        # constants of the step, made once: a torch.tensor(list) on the GPU is a host-to-device copy every call
+        self.nominal_gravity = torch.tensor([0.0, 0.0, -9.81], device=dev)
+        self.z_axis = torch.tensor([0.0, 0.0, 1.0], device=dev).expand(N, 3)
+        self.parked_pose = torch.tensor([0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 1.0], device=dev).expand(N, 7)
+        self.arm_home_underhand = torch.tensor(scene.ARM_HOME_UNDERHAND, device=dev, dtype=torch.float32)
+        self.arm_home_overhand = torch.tensor(scene.ARM_HOME_OVERHAND, device=dev, dtype=torch.float32)
+        self.gravity = self.nominal_gravity.repeat(N, 1)
         self.obs_latency = z(N, dtype=torch.long)
         self.act_latency = z(N, dtype=torch.long)
         self.toss_start = z(N, 3)
@@ -435,7 +441,7 @@ class CatchEnv:
         """Palm centre, palm normal, fingertip pads (N, 4, 3), object pos/quat, from the true state."""
         palm = self.body_q[:, self.palm_body]
         palm_pos = palm[:, :3] + quat_rotate(palm[:, 3:], self.palm_offset.expand(self.num_envs, 3))
-        palm_normal = quat_rotate(palm[:, 3:], torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, 3))
+        palm_normal = quat_rotate(palm[:, 3:], self.z_axis)
         tips = self.body_q[:, self.tip_bodies]  # (N, 4, 7)
         tip_pos = tips[..., :3] + quat_rotate(tips[..., 3:], self.tip_offsets.expand(self.num_envs, 4, 3))
         obj = self.body_q[:, self.scene.body["object"]]
@@ -628,12 +634,11 @@ class CatchEnv:
         self.act_latency = torch.where(worlds, torch.randint(lo, hi + 1, (N,), device=dev, generator=self.gen), self.act_latency)
 
         # robot back to its start pose (with start-pose noise), object parked 50 m up, at rest
-        home = torch.where(self.mode.unsqueeze(-1) > 0.5, torch.tensor(scene.ARM_HOME_OVERHAND, device=dev),
-                           torch.tensor(scene.ARM_HOME_UNDERHAND, device=dev))
+        home = torch.where(self.mode.unsqueeze(-1) > 0.5, self.arm_home_overhand, self.arm_home_underhand)
         noise_scale = 0.0 if self.toss_list is not None else cfg.noise_start_pose
         robot_q = torch.cat([home, torch.zeros(N, 16, device=dev)], 1)
         robot_q = (robot_q + noise_scale * torch.randn(N, 22, device=dev, generator=self.gen)).clamp(self.joint_lower, self.joint_upper)
-        parked = torch.tensor([0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 1.0], device=dev).expand(N, 7)
+        parked = self.parked_pose
         self.q[:, :22] = torch.where(w, robot_q, self.q[:, :22])
         self.q[:, 22:29] = torch.where(w, parked, self.q[:, 22:29])
         self.qd[:] = torch.where(w, torch.zeros_like(self.qd), self.qd)
@@ -735,9 +740,9 @@ class CatchEnv:
         self.ke_view[:] = torch.where(w.unsqueeze(-1), self.nominal_ke * gains, self.ke_view)
         self.kd_view[:] = torch.where(w.unsqueeze(-1), self.nominal_kd * gains, self.kd_view)
         if replay:  # replayed tosses fly under nominal gravity, as they were drawn
-            self.gravity = torch.where(w.unsqueeze(-1), torch.tensor([0.0, 0.0, -9.81], device=dev), self.gravity)
+            self.gravity = torch.where(w.unsqueeze(-1), self.nominal_gravity, self.gravity)
         else:
-            grav = torch.tensor([0.0, 0.0, -9.81], device=dev) + cfg.gravity_noise * torch.randn(N, 3, device=dev, generator=g)
+            grav = self.nominal_gravity + cfg.gravity_noise * torch.randn(N, 3, device=dev, generator=g)
             self.gravity = torch.where(w.unsqueeze(-1), grav, self.gravity)
             # the toss was planned under the old gravity: re-solve its velocity under the new one
             flight = self._flight_time(self.toss_start, self.toss_vel, self.toss_target)
@@ -748,7 +753,7 @@ class CatchEnv:
         solver.notify_model_changed(flags)
         # launch: object at its start pose with its throw velocity and spin
         self.q[:, 22:25] = torch.where(w.unsqueeze(-1), self.toss_start, self.q[:, 22:25])
-        self.q[:, 25:29] = torch.where(w.unsqueeze(-1), torch.tensor([0.0, 0.0, 0.0, 1.0], device=dev).expand(N, 4), self.q[:, 25:29])
+        self.q[:, 25:29] = torch.where(w.unsqueeze(-1), self.parked_pose[:, 3:], self.q[:, 25:29])
         # the solver's semi-implicit Euler steps drift by g dt t / 2 from the true parabola: starting
         # half a step's gravity "late" cancels it, so the simulated path passes through the target
         launch_vel = self.toss_vel - 0.5 * self.gravity * self.cfg.physics_dt

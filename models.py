@@ -783,6 +783,13 @@ def dataclass_from_dict(cls, d: dict):
 # Every helper is a no-op when torch.distributed is not initialised, so single-process runs are unchanged.
 
 
+def shutdown_distributed() -> None:
+    """End the torchrun process group, if init_distributed() started one."""
+    import torch.distributed as dist
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+
+
 def init_distributed() -> tuple[int, int, int, str]:
     """-> (rank, world_size, local_rank, device). Initialises the process group only when WORLD_SIZE > 1 (nccl on
     CUDA, gloo on the CPU); device is cuda:LOCAL_RANK when CUDA is available, else "cpu". NCCL_NVLS_ENABLE is left

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from models import (STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
+from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
@@ -324,9 +324,7 @@ def main(argv: list[str]):
         raise SystemExit(2)
     if is_main():
         print(json.dumps({k: v for k, v in summary.items() if k != "last"}, indent=2))
-    import torch.distributed as dist
-    if dist.is_initialized():
-        dist.destroy_process_group()
+    shutdown_distributed()
     return summary
 
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from models import (TEACHER_FORMAT, ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
+from models import (shutdown_distributed, TEACHER_FORMAT, ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
                     all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state, config_from_args,
                     dataclass_from_dict, init_distributed, is_main, load_checkpoint, load_state_checked, reset_hidden,
                     restore_rng_state, save_checkpoint, world_size)
@@ -739,9 +739,7 @@ def main(argv: list[str]) -> dict:
     summary = train(cfg)
     if is_main():
         print(json.dumps({k: v for k, v in summary.items() if k != "last"}, indent=2))
-    import torch.distributed as dist
-    if dist.is_initialized():
-        dist.destroy_process_group()
+    shutdown_distributed()
     return summary
 
 

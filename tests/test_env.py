@@ -11,7 +11,6 @@ import math
 import numpy as np
 import pytest
 import torch
-import warp as wp
 
 import scene
 
@@ -112,8 +111,8 @@ def test_throws_pass_within_2cm_of_their_target(catch_env, monkeypatch):
     # the robot as far out of the way as it goes: the hand and forearm behind the base. Its base,
     # shoulder and upper arm still stand beside the reach box; throws they deflect are left out.
     away = (math.pi, -1.2, -0.3, 0.0, 0.0, 0.0)
-    monkeypatch.setattr(scene, "ARM_HOME_UNDERHAND", away)
-    monkeypatch.setattr(scene, "ARM_HOME_OVERHAND", away)
+    monkeypatch.setattr(env, "arm_home_underhand", torch.tensor(away))
+    monkeypatch.setattr(env, "arm_home_overhand", torch.tensor(away))
     monkeypatch.setattr(env, "throw_stage", 1.0)
     monkeypatch.setattr(env.cfg, "gravity_noise", 0.0)
     misses, total, grazed = [], 0, 0

@@ -144,8 +144,8 @@ def test_toss_file_replays_identically(env, tmp_path):
 
 
 def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkeypatch, tmp_path):
-    monkeypatch.setattr(scene, "ARM_HOME_UNDERHAND", ARM_AWAY)
-    monkeypatch.setattr(scene, "ARM_HOME_OVERHAND", ARM_AWAY)
+    monkeypatch.setattr(env, "arm_home_underhand", torch.tensor(ARM_AWAY))
+    monkeypatch.setattr(env, "arm_home_overhand", torch.tensor(ARM_AWAY))
     k = 6
     res = ev.evaluate(open_hand(env), env, episodes_per_object=k, progress=False)
     n = res["episodes"]
