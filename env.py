@@ -1,6 +1,7 @@
 """The batched catching environment: thousands of worlds, each throwing an object at the robot.
 
     python env.py --bench --worlds 1024 4096 8192     # env-steps/s with random actions (GPU)
+    python env.py --bench --worlds 1024 4096 --depth 64 128   # ... and with the depth camera on (student phase)
 
 `CatchEnv(num_envs, device, cfg=None)` (no cfg: the paper's set-up) simulates `num_envs` worlds of
 xArm6 + LEAP hand + one thrown object (scene.py) on Newton's MuJoCo-Warp solver, and exposes
@@ -915,6 +916,11 @@ def make_benchmark_tosses(path: str = BENCHMARK_TOSSES, count: int = 25, seed: i
 # ----------------------------------------------------------------------------------------------
 def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | None = None) -> dict:
     """env-steps/s of CatchEnv.step with uniformly random actions, contacts on."""
+    import gc
+    gc.collect()  # the previous size's env (reference cycles) must not count in this one's memory
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats()
     t0 = time.perf_counter()
     env = CatchEnv(num_envs, device, cfg)
     env.reset()
@@ -944,6 +950,9 @@ def main():
     parser.add_argument("--bench", action="store_true")
     parser.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 8192])
     parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--depth", type=int, nargs="*", default=[],
+                        help="with --bench: also time the env with the depth camera on, at these square resolutions (px)")
+    parser.add_argument("--skip-plain", action="store_true", help="with --depth: time only the depth-camera runs")
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--make-benchmark-tosses", action="store_true")
     args = parser.parse_args()
@@ -951,8 +960,12 @@ def main():
         make_benchmark_tosses()
         print("wrote", BENCHMARK_TOSSES)
     if args.bench:
-        for n in args.worlds:
+        for n in [] if args.skip_plain else args.worlds:
             print(json.dumps(benchmark(n, args.device, args.steps)), flush=True)
+        for px in args.depth:
+            for n in args.worlds:
+                result = benchmark(n, args.device, args.steps, CatchEnvCfg(depth=True, depth_width=px, depth_height=px))
+                print(json.dumps({"depth_px": px, **result}), flush=True)
 
 
 if __name__ == "__main__":
