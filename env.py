@@ -28,6 +28,7 @@ refresh), none otherwise.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -938,11 +939,63 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     if env.device.type == "cuda":
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - t0
+    render = {}
+    if env.cfg.depth:  # the camera alone: one batched ray-traced depth image per world per call
+        renders = max(5, steps // 4)
+        t_r = time.perf_counter()
+        for _ in range(renders):
+            env.render_depth()
+        if env.device.type == "cuda":
+            torch.cuda.synchronize()
+        render_s = time.perf_counter() - t_r
+        render = {"depth_frames_per_s": round(renders * num_envs / render_s), "ms_per_render": round(1000 * render_s / renders, 2)}
     mem = torch.cuda.max_memory_allocated() / 2**30 if env.device.type == "cuda" else float("nan")
     free, total = torch.cuda.mem_get_info() if env.device.type == "cuda" else (0, 0)
     return {"worlds": num_envs, "env_steps_per_s": round(steps * num_envs / elapsed), "ms_per_step": round(1000 * elapsed / steps, 2),
             "build_s": round(build_s, 1), "gpu_mem_used_gb": round((total - free) / 2**30, 2), "torch_peak_gb": round(mem, 2),
-            "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps}
+            "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps, **render}
+
+
+def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 9, device: str = "cpu") -> None:
+    """PNG strip of obs["depth"] as the student receives it (noise, dropout, latency) through one benchmark
+    toss, the arm holding its start pose: one frame every few control steps from the launch on."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(BENCHMARK_TOSSES) as f:
+        tosses = json.load(f)["tosses"]
+    cfg = CatchEnvCfg(depth=True, depth_width=px, depth_height=px, toss_file=None, throw_curriculum=False,
+                      object_curriculum=False)
+    tmp = path + ".toss.json"
+    with open(tmp, "w") as f:
+        json.dump({"tosses": tosses[toss:toss + 1]}, f)
+    try:
+        env = CatchEnv(1, device, dataclasses.replace(cfg, toss_file=tmp))
+    finally:
+        os.remove(tmp)
+    obs = env.reset()
+    hold = torch.zeros(1, env.num_actions, device=env.device)  # arm: no motion; hand: mid-range targets
+    seen, t = [], 0
+    while len(seen) < 40 and t < 400:  # the wait before the launch, then the flight, seen late by the latency
+        obs, _, done, info = env.step(hold)
+        t += 1
+        if not bool(info["waiting"][0]):
+            seen.append((t, obs["depth"][0, 0].cpu().numpy()))
+        if bool(done[0]):
+            break
+    picks = [seen[i] for i in np.linspace(0, len(seen) - 1, min(frames, len(seen))).round().astype(int)]
+    fig, axes = plt.subplots(1, len(picks), figsize=(1.6 * len(picks), 2.0))
+    for ax, (step, img) in zip(np.atleast_1d(axes), picks):
+        im = ax.imshow(img, cmap="viridis_r", vmin=cfg.depth_near, vmax=cfg.depth_far)
+        ax.set_title(f"t = {step * env.control_dt:.2f} s", fontsize=8)
+        ax.axis("off")
+    fig.colorbar(im, ax=list(np.atleast_1d(axes)), fraction=0.02, pad=0.01, label="depth (m)")
+    obj = tosses[toss]["object"]
+    fig.suptitle(f"obs['depth'] ({px}x{px}, noise, dropout, {cfg.obs_latency_steps[0]}-{cfg.obs_latency_steps[1]} "
+                 f"steps late): benchmark toss {toss} ({obj})", fontsize=9)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
 
 
 def main():
@@ -955,10 +1008,14 @@ def main():
     parser.add_argument("--skip-plain", action="store_true", help="with --depth: time only the depth-camera runs")
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--make-benchmark-tosses", action="store_true")
+    parser.add_argument("--depth-strip", metavar="PNG", help="write a strip of the student's depth images to PNG")
     args = parser.parse_args()
     if args.make_benchmark_tosses:
         make_benchmark_tosses()
         print("wrote", BENCHMARK_TOSSES)
+    if args.depth_strip:
+        depth_strip(args.depth_strip, device=args.device)
+        print("wrote", args.depth_strip)
     if args.bench:
         for n in [] if args.skip_plain else args.worlds:
             print(json.dumps(benchmark(n, args.device, args.steps)), flush=True)

@@ -13,7 +13,7 @@ WORLDS=${WORLDS:-8192}
 BENCH_WORLDS=${BENCH_WORLDS:-"8192 4096 1024"}
 BENCH_STEPS=${BENCH_STEPS:-100}
 DEPTH_PX=${DEPTH_PX:-"64 128"}
-DEPTH_WORLDS=${DEPTH_WORLDS:-"1024 4096"}
+DEPTH_WORLDS=${DEPTH_WORLDS:-"1024 4096 8192"}
 TEACHER_MIN=${TEACHER_MIN:-10}
 STUDENT_MIN=${STUDENT_MIN:-4}
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
@@ -58,12 +58,8 @@ cp checkpoints/teacher.pt runs/teacher/checkpoint.pt "$JOB/" 2>/dev/null && mv "
 log "teacher evaluation: training objects"
 run timeout 300 python3 evaluate.py --checkpoint checkpoints/teacher.pt --out results/teacher_train \
     --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" --video results/teacher_train/catches.gif
-log "teacher evaluation: novel objects"
-run timeout 300 python3 evaluate.py --checkpoint checkpoints/teacher.pt --novel --out results/teacher_novel \
-    --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
-
 log "depth benchmark: $DEPTH_PX px, worlds $DEPTH_WORLDS"
-run timeout 300 python3 env.py --bench --worlds $DEPTH_WORLDS --steps 50 --depth $DEPTH_PX --skip-plain
+run timeout 200 python3 env.py --bench --worlds $DEPTH_WORLDS --steps 12 --depth $DEPTH_PX --skip-plain
 grep '^{' "$JOB/log.txt" | grep depth_px > "$JOB/depth_bench.jsonl"
 
 log "student distillation: $STUDENT_WORLDS worlds, $STUDENT_MIN min"
@@ -73,5 +69,9 @@ cp runs/student/checkpoint.pt "$JOB/student.pt" 2>/dev/null
 log "student evaluation: training objects"
 run timeout 300 python3 evaluate.py --policy student --checkpoint runs/student/checkpoint.pt \
     --out results/student_train --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+
+log "teacher evaluation: novel objects"
+run timeout 300 python3 evaluate.py --checkpoint checkpoints/teacher.pt --novel --out results/teacher_novel \
+    --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
 
 log "done"
