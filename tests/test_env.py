@@ -7,6 +7,8 @@ a temporary folder), which also shows that such a manifest works like the projec
 import dataclasses
 import json
 import math
+import os
+import tempfile
 
 import numpy as np
 import pytest
@@ -271,3 +273,15 @@ def test_benchmark_tosses_are_committed_and_replayable():
     t = (tl["target"] - tl["start"])[:, :2].norm(dim=-1) / tl["velocity"][:, :2].norm(dim=-1)
     reach = tl["start"] + tl["velocity"] * t.unsqueeze(-1) + 0.5 * torch.tensor([0, 0, -9.81]) * t.unsqueeze(-1) ** 2
     assert (reach - tl["target"]).norm(dim=-1).max() < 1e-3
+    # and stays inside the arena on the way: a lob whose apex leaves max_range ends as "far" before it arrives
+    cfg = CatchEnvCfg()
+    apex = tl["start"][:, 2] + tl["velocity"][:, 2].clamp_min(0) ** 2 / (2 * 9.81)
+    assert apex.max() <= cfg.max_apex + 1e-3
+    assert apex.max() < cfg.max_range
+    # and is what the current sampler draws (a stale file would be replayed with outdated throws)
+    with tempfile.TemporaryDirectory() as tmp:
+        from env import make_benchmark_tosses
+        redrawn = os.path.join(tmp, "tosses.json")
+        make_benchmark_tosses(redrawn)
+        with open(redrawn) as f:
+            assert json.load(f)["tosses"] == tosses, "assets/benchmark_tosses.json is stale: python env.py --make-benchmark-tosses"
