@@ -956,7 +956,7 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
             "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps, **render}
 
 
-def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 9, device: str = "cpu") -> None:
+def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 21, device: str = "cpu") -> None:
     """PNG strip of obs["depth"] as the student receives it (noise, dropout, latency) through one benchmark
     toss, the arm holding its start pose: one frame every few control steps from the launch on."""
     import matplotlib
@@ -977,13 +977,14 @@ def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 9, device:
     obs = env.reset()
     hold = torch.zeros(1, env.num_actions, device=env.device)  # arm: no motion; hand: mid-range targets
     seen, t = [], 0
-    while len(seen) < 40 and t < 400:  # the wait before the launch, then the flight, seen late by the latency
+    while len(seen) < 60 and t < 400:  # the wait before the launch, then the flight, seen late by the latency
         obs, _, done, info = env.step(hold)
         t += 1
         if not bool(info["waiting"][0]):
             seen.append((t, obs["depth"][0, 0].cpu().numpy()))
         if bool(done[0]):
             break
+    seen = seen[cfg.obs_latency_steps[1]:] or seen  # the first frames after the launch still show the parked scene
     picks = [seen[i] for i in np.linspace(0, len(seen) - 1, min(frames, len(seen))).round().astype(int)]
     fig, axes = plt.subplots(1, len(picks), figsize=(1.6 * len(picks), 2.0))
     for ax, (step, img) in zip(np.atleast_1d(axes), picks):
