@@ -20,7 +20,6 @@ the teacher's final stage. Outputs in runs/<name>/: checkpoint.pt, progress.csv,
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
@@ -35,6 +34,7 @@ from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, Checkpoin
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
+from train_teacher import CsvLog
 
 CHECKPOINT_FORMAT = STUDENT_FORMAT
 # index of the object-minus-palm vector in the critic (noise-free, undelayed) observation: proprio (74), then obj pos
@@ -171,6 +171,30 @@ def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: tor
     return dict(zip(("loss/total", "loss/imitation", "loss/aux"), all_reduce_mean_(stats / steps).tolist()))
 
 
+def make_checkpoint(cfg: StudentCfg, student: StudentPolicy, optimizer, env, gen: torch.Generator,
+                    counters: dict) -> dict:
+    """Everything the next update depends on, as plain data (see models.save_checkpoint)."""
+    return {"format": CHECKPOINT_FORMAT, "student": student.state_dict(), "model": student.describe(),
+            "optimizer": optimizer.state_dict(), "env": env.state_dict(),  # env: its toss RNG (curricula frozen)
+            "update": counters["update"], "env_steps": counters["env_steps"], "wall_s": counters["wall_s"],
+            "rng": {**capture_rng_state(), "shuffle": gen.get_state()},  # shuffle: the minibatch order
+            "config": dataclasses.asdict(cfg), "teacher": cfg.teacher}
+
+
+def restore_checkpoint(payload: dict, path: str, student: StudentPolicy, optimizer, env, gen: torch.Generator) -> dict:
+    """Load a make_checkpoint() payload into live objects (not the global RNGs); returns the counters. Checkpoints
+    written before the env and shuffle states were saved still load (those two then start afresh)."""
+    if payload["format"] != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path!r} is not a student checkpoint")
+    load_state_checked(student, payload["student"], path, "student")
+    load_state_checked(optimizer, payload["optimizer"], path, "optimizer")
+    if "env" in payload:
+        env.load_state_dict(payload["env"])
+    if "shuffle" in payload.get("rng", {}):
+        gen.set_state(payload["rng"]["shuffle"].cpu())
+    return {k: payload[k] for k in ("update", "env_steps", "wall_s")}
+
+
 def export_onnx(student_path: str, teacher_path: str | None, out: str, device: str = "cpu") -> list[str]:
     """Student (and teacher) policy step to ONNX: inputs, hidden in -> action, hidden out. Returns written paths."""
     student, _ = load_policy(student_path, device, "student")
@@ -217,14 +241,12 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     student = StudentPolicy(env.obs_dims, env.num_actions, net_cfg).to(cfg.device)
     broadcast_module_(student)  # rank 0's initial weights on every rank
     optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)
-    gen = torch.Generator().manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)  # minibatch order, common to all ranks
     counters = {"update": 0, "env_steps": 0, "wall_s": 0.0}
     if resume:
-        if resume["format"] != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{cfg.resume!r} is not a student checkpoint")
-        load_state_checked(student, resume["student"], cfg.resume, "student")
-        load_state_checked(optimizer, resume["optimizer"], cfg.resume, "optimizer")
-        counters = {k: resume[k] for k in counters}
+        counters = restore_checkpoint(resume, cfg.resume, student, optimizer, env, gen)
+        if rank > 0:  # the checkpoint holds rank 0's env RNG: the others draw tosses of their own
+            env.gen.manual_seed(cfg.seed + rank + 7919 * counters["update"])
     teacher_std = torch.exp(teacher._log_std()).detach()  # state-independent sigma of the teacher, (A,)
 
     T, N, dev = cfg.horizon, cfg.num_envs, env.device
@@ -247,7 +269,10 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     csv_path = os.path.join(run_dir, "progress.csv")
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
-    writer = SummaryWriter(run_dir) if main_rank else None  # rank 0 alone logs and checkpoints
+    writer, log = None, None
+    if main_rank:  # rank 0 alone logs and checkpoints
+        writer = SummaryWriter(run_dir, purge_step=counters["env_steps"] + 1 if resume else None)
+        log = CsvLog(csv_path, counters["update"] if resume else None)  # resume: rows past the checkpoint dropped
     bar = tqdm(total=cfg.max_updates, initial=counters["update"], unit="upd", desc=os.path.basename(run_dir),
                disable=not main_rank)
     wall_before, budget = counters["wall_s"], (cfg.max_minutes or math.inf) * 60
@@ -256,11 +281,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     def save():
         if not main_rank:
             return
-        save_checkpoint(ckpt_path, {"format": CHECKPOINT_FORMAT, "student": student.state_dict(),
-                                    "model": student.describe(), "optimizer": optimizer.state_dict(),
-                                    "update": counters["update"], "env_steps": counters["env_steps"],
-                                    "wall_s": counters["wall_s"], "rng": capture_rng_state(),
-                                    "config": dataclasses.asdict(cfg), "teacher": cfg.teacher})
+        save_checkpoint(ckpt_path, make_checkpoint(cfg, student, optimizer, env, gen, counters))
 
     try:
         # rank 0's clock decides for all ranks, so they leave the loop together
@@ -284,12 +305,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
             rows.append(row)
             if not main_rank:
                 continue
-            new = not os.path.exists(csv_path)
-            with open(csv_path, "a", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(row))
-                if new:
-                    w.writeheader()
-                w.writerow(row)
+            log.append(row)
             for k, v in row.items():
                 if k != "update" and not (isinstance(v, float) and math.isnan(v)):
                     writer.add_scalar(k, v, counters["env_steps"])
