@@ -16,10 +16,22 @@ with the frozen teacher's action, computed from the privileged observations of t
 imitation, each dimension weighted by 1 / sigma_teacher^2 (DextrAH), plus aux_coef x the squared error of the
 student's estimate of the object's position relative to the palm (DextrAH uses x10), truncated BPTT over stored
 sequences. The student sees only obs["depth"] (the camera behind the robot) and obs["proprio"]; curricula are frozen at
-the teacher's final stage. Outputs in runs/<name>/: checkpoint.pt, progress.csv, TensorBoard events, config.json.
+the teacher's final stage.
+
+PPO fine-tuning (issue 5, off by default): with --ppo-coef C > 0, once the start criterion holds (--ppo-start-update
+updates done and, if given, the imitation loss's running mean at most --ppo-start-imitation), the loss becomes
+imitation + aux + C x the clipped PPO surrogate of the student's own sampled actions. Its advantages come from GAE
+over the stored rewards with a trainable copy of the teacher's critic (privileged obs, which the student's worlds have
+anyway; the student's actor still reads depth + proprio only). The critic learns from the first update on, with its own
+Adam, so its values are the student's by the time the surrogate joins. A converged DAgger run can be resumed with
+--ppo-coef C (its critic is then the teacher's fresh copy, learning from that update on: raise --ppo-start-update
+past the checkpoint's update count to let it adapt before the surrogate joins).
+
+Outputs in runs/<name>/: checkpoint.pt, progress.csv, TensorBoard events, config.json.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -29,17 +41,20 @@ import time
 from dataclasses import dataclass, field
 
 import torch
+import torch.nn as nn
 
 from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
-from train_teacher import CsvLog
+from train_teacher import CsvLog, TeacherCfg, compute_gae
 
 CHECKPOINT_FORMAT = STUDENT_FORMAT
 # index of the object-minus-palm vector in the critic (noise-free, undelayed) observation: proprio (74), then obj pos
 # (3), quat (4), lin vel (3), ang vel (3), then obj - palm (3); see CatchEnv._observe
 AUX_TARGET_SLICE = slice(74 + 13, 74 + 16)
+# decay per update of the imitation loss's running mean that --ppo-start-imitation is compared with (~10 updates)
+IMITATION_EMA_DECAY = 0.9
 
 
 @dataclass
@@ -64,7 +79,24 @@ class StudentCfg:
     aux_coef: float = 10.0  # weight of the object-position loss; DextrAH aux_coeff 10
     std_weighted: bool = True  # weight imitation by 1/sigma_teacher^2 (DextrAH); False: plain MSE (rsl_rl)
     action_noise: bool = True  # act with the student's own Gaussian noise (exploration around its mean)
-    max_grad_norm: float = 1.0
+    max_grad_norm: float = 1.0  # global gradient-norm clip, of the student and (separately) of the critic
+    # --- PPO fine-tuning on top of the imitation (issue 5): everything below is unused while ppo_coef is 0 ---
+    ppo_coef: float = 0.0  # weight of the clipped PPO surrogate added to the imitation loss; 0 = pure DAgger
+    # imitation-only updates before the surrogate may join; once on, it stays on (saved in the checkpoint). 50 is a
+    # guess (2.5x the lr warm-up): there is no GPU distillation curve yet
+    ppo_start_update: int = 50
+    # and the surrogate waits until the imitation loss's running mean (decay 0.9 per update) is at most this (units
+    # of loss/imitation); None: the update count alone decides
+    ppo_start_imitation: float | None = None
+    clip: float = 0.2  # PPO ratio clip epsilon; TeacherCfg.clip (rl_games e_clip 0.2)
+    # discount per control step; None -> the teacher run's, the discount the copied critic learned (TeacherCfg 0.99)
+    gamma: float | None = None
+    lam: float = 0.95  # GAE lambda; TeacherCfg.lam (rl_games tau 0.95)
+    # env reward x this before GAE; None -> the teacher run's, the copied critic's value units (TeacherCfg 0.01,
+    # rl_games LEAP_Hand_Sim)
+    reward_scale: float | None = None
+    value_clip: float | None = 0.2  # clip of the value change in normalised units; TeacherCfg.value_clip; None: off
+    critic_lr: float = 5e-4  # Adam lr of the critic (its own optimiser, no warm-up: it starts trained); TeacherCfg.lr
     depth_width: int = 64  # px (CatchEnvCfg.depth_width)
     depth_height: int = 64  # px
     checkpoint_every: int = 25  # updates
@@ -81,7 +113,19 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
                               num_minibatches=cfg.num_minibatches or (4 if gpu else 1))
     if cfg.horizon % cfg.seq_len or cfg.num_envs % cfg.num_minibatches:
         raise ValueError("seq_len must divide horizon and num_minibatches must divide num_envs")
+    if cfg.ppo_coef < 0:
+        raise ValueError(f"ppo_coef must be >= 0, got {cfg.ppo_coef}")
+    if cfg.ppo_coef > 0 and not cfg.action_noise:
+        raise ValueError("ppo_coef > 0 needs action_noise: the PPO surrogate is over the student's sampled actions")
     return cfg
+
+
+def fill_from_teacher(cfg: StudentCfg, teacher_payload: dict | None) -> StudentCfg:
+    """gamma and reward_scale left None take the teacher run's values (TeacherCfg defaults where its checkpoint has
+    no config): the copied critic predicts discounted returns in those units."""
+    saved = (teacher_payload or {}).get("config", {})
+    return dataclasses.replace(cfg, **{k: float(saved.get(k, getattr(TeacherCfg, k)))
+                                       for k in ("gamma", "reward_scale") if getattr(cfg, k) is None})
 
 
 def load_teacher(path: str, device: str) -> tuple[ActorCritic, dict]:
@@ -91,6 +135,65 @@ def load_teacher(path: str, device: str) -> tuple[ActorCritic, dict]:
         raise CheckpointError(f"teacher checkpoint {path!r} lacks its env (curriculum) state")
     teacher.eval().requires_grad_(False)
     return teacher, payload
+
+
+class StudentCritic(nn.Module):
+    """A trainable copy of the teacher's critic (its obs -> RNN -> MLP -> V), the value function of the PPO term.
+
+    It reads the teacher's critic observations (obs["critic"]: noise-free state, which the env computes for the
+    student's worlds too); the student's actor never sees it. Its obs normalisers stay frozen at the teacher's
+    statistics (the copied weights were trained on inputs normalised by them); its value normaliser follows the
+    student's returns, as the teacher's followed the teacher's. Hidden state explicit, (S, B, H) as RecurrentTrunk.
+    """
+
+    def __init__(self, teacher: ActorCritic):
+        super().__init__()
+        self.keys = tuple(teacher.critic_keys)
+        self.obs_normalizers = copy.deepcopy(nn.ModuleDict({k: m for k, m in teacher.obs_normalizers.items()
+                                                            if k in self.keys}))
+        self.trunk = copy.deepcopy(teacher.critic).requires_grad_(True)  # the frozen teacher's copy: trainable again
+        self.value_head = copy.deepcopy(teacher.value_head).requires_grad_(True)
+        self.value_normalizer = copy.deepcopy(teacher.value_normalizer)  # None when the teacher had none
+
+    def initial_hidden(self, batch_size: int, device: torch.device | str | None = None) -> torch.Tensor:
+        return self.trunk.initial_state(batch_size, device)
+
+    def _inputs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: self.obs_normalizers[k](obs[k]) if k in self.obs_normalizers else obs[k] for k in self.keys}
+
+    def normalize_value(self, v: torch.Tensor) -> torch.Tensor:
+        """Reward units -> the value head's units (ActorCritic.normalize_value)."""
+        return self.value_normalizer.normalize(v) if self.value_normalizer is not None else v
+
+    def value(self, obs: dict[str, torch.Tensor], hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step for B worlds -> (V (B,) in scaled reward units, new hidden). hidden reset by the caller."""
+        feat, hidden = self.trunk.step(self._inputs(obs), hidden)
+        v = self.value_head(feat)
+        return (self.value_normalizer.denormalize(v) if self.value_normalizer is not None else v).squeeze(-1), hidden
+
+    def sequence(self, obs_seq: dict[str, torch.Tensor], hidden0: torch.Tensor,
+                 episode_starts: torch.Tensor) -> torch.Tensor:
+        """(T, B, ...) sequences with gradients -> V (T, B) in the value head's (normalised) units."""
+        return self.value_head(self.trunk.sequence(self._inputs(obs_seq), hidden0, episode_starts)).squeeze(-1)
+
+
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """log N(actions; mean, diag(exp(log_std))^2), summed over the last (action) dim: (..., A) -> (...)."""
+    z = (actions - mean) * torch.exp(-log_std)
+    return (-0.5 * z.square() - log_std).sum(-1) - 0.5 * math.log(2 * math.pi) * actions.shape[-1]
+
+
+def ppo_should_start(cfg: StudentCfg, counters: dict) -> bool:
+    """Whether the next update adds the PPO term: after ppo_start_update updates and, if ppo_start_imitation is
+    set, once the imitation loss's running mean has come down to it. Latched: once on (counters["ppo_started_at"]
+    set), on for the rest of the run."""
+    if cfg.ppo_coef <= 0:
+        return False
+    if counters["ppo_started_at"] is not None:
+        return True
+    ema = counters["imitation_ema"]
+    converged = cfg.ppo_start_imitation is None or (ema is not None and ema <= cfg.ppo_start_imitation)
+    return counters["update"] >= cfg.ppo_start_update and converged
 
 
 def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
@@ -105,94 +208,225 @@ def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     return env
 
 
+def make_buffer(cfg: StudentCfg, env, student: StudentPolicy, critic: StudentCritic | None = None) -> dict:
+    """Rollout storage: (T, N, ...) tensors on the env's device, allocated once and written by step index. With a
+    critic (ppo_coef > 0) also what the PPO term needs."""
+    T, N, C, dev = cfg.horizon, cfg.num_envs, cfg.horizon // cfg.seq_len, env.device
+    buf = {"depth": torch.zeros(T, N, 1, cfg.depth_height, cfg.depth_width, dtype=torch.float16, device=dev),
+           "proprio": torch.zeros(T, N, env.obs_dims["proprio"], device=dev),
+           "starts": torch.zeros(T, N, dtype=torch.bool, device=dev),  # obs[t] is a new episode's first obs
+           "label": torch.zeros(T, N, env.num_actions, device=dev),
+           "aux_target": torch.zeros(T, N, 3, device=dev),
+           "h0": torch.zeros(C, student.trunk.state_size, N, student.trunk.rnn_hidden, device=dev)}  # per chunk
+    if critic is not None:
+        buf.update({
+            "critic_obs": {k: torch.zeros(T, N, env.obs_dims[k], device=dev) for k in critic.keys},
+            "critic_h0": torch.zeros(C, critic.trunk.state_size, N, critic.trunk.rnn_hidden, device=dev),
+            "actions": torch.zeros(T, N, env.num_actions, device=dev),  # the unclipped Gaussian samples
+            "log_probs": torch.zeros(T, N, device=dev),  # of the actions, under the student that drew them
+            "values": torch.zeros(T, N, device=dev),  # in scaled reward units
+            "rewards": torch.zeros(T, N, device=dev),  # env reward * reward_scale
+            "dones": torch.zeros(T, N, dtype=torch.bool, device=dev),  # episode ended at step t (a time-out too)
+            # False where the world waited for its throw (env info["waiting"]): the action had no effect, so it is
+            # left out of the PPO surrogate (as the teacher's)
+            "acted": torch.ones(T, N, dtype=torch.bool, device=dev),
+            "last_value": torch.zeros(N, device=dev),  # V(s_T) for the bootstrap
+        })
+    return buf
+
+
 @torch.no_grad()
-def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: StudentCfg) -> tuple[dict, dict]:
-    """T steps of all worlds with the student acting; stores its inputs and the teacher's labels."""
+def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: StudentCfg,
+            critic: StudentCritic | None = None) -> tuple[dict, dict]:
+    """T steps of all worlds with the student acting; stores its inputs and the teacher's labels, and with a critic
+    its sampled actions, their log-probs, the values, rewards and dones (the critic draws no random numbers, so the
+    student's actions are the same with or without it)."""
     obs, h_s, h_t, starts = cursor["obs"], cursor["h_student"], cursor["h_teacher"], cursor["starts"]
+    h_c = cursor.get("h_critic")
     succ, ended = torch.zeros((), device=env.device), torch.zeros((), device=env.device)
     for t in range(cfg.horizon):
         if t % cfg.seq_len == 0:
             buf["h0"][t // cfg.seq_len] = h_s  # the state each stored sequence starts from
+            if critic is not None:
+                buf["critic_h0"][t // cfg.seq_len] = h_c
         buf["depth"][t] = obs["depth"].half()
         buf["proprio"][t] = obs["proprio"]
         buf["starts"][t] = starts
         buf["aux_target"][t] = obs["critic"][:, AUX_TARGET_SLICE]
         label, h_t = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]}, h_t)
         buf["label"][t] = label
+        if critic is not None:
+            for k in critic.keys:
+                buf["critic_obs"][k][t] = obs[k]
+            value, h_c = critic.value(obs, h_c)
+            buf["values"][t] = value
         mean, _, h_s = student.step(obs, h_s)
         action = mean + torch.exp(student.log_std) * torch.randn_like(mean) if cfg.action_noise else mean
-        obs, _, done, info = env.step(action.clamp(-1.0, 1.0))
+        obs, reward, done, info = env.step(action.clamp(-1.0, 1.0))
+        if critic is not None:
+            buf["actions"][t] = action
+            buf["log_probs"][t] = gaussian_log_prob(action, mean, student.log_std)
+            buf["rewards"][t] = reward * cfg.reward_scale
+            buf["dones"][t] = done
+            if "waiting" in info:
+                buf["acted"][t] = ~info["waiting"]
+            h_c = reset_hidden(h_c, done)
         h_s = reset_hidden(h_s, done)
         h_t = reset_hidden(h_t, done)
         starts = done
         succ += (done & info["success"]).sum()
         ended += done.sum()
     cursor = {"obs": obs, "h_student": h_s, "h_teacher": h_t, "starts": starts}
+    if critic is not None:
+        # V(s_T) for the bootstrap; its new state is discarded: the next rollout's first step recomputes it from h_c
+        buf["last_value"] = critic.value(obs, h_c)[0]
+        cursor["h_critic"] = h_c
     return cursor, {"success": succ, "episodes": ended}
 
 
-def distill_loss(student: StudentPolicy, batch: dict, teacher_std: torch.Tensor, cfg: StudentCfg):
-    """Imitation (+ aux) loss of stored sequences: batch tensors (L, B, ...), h0 (S, B, H)."""
-    mean, aux = student.sequence({"depth": batch["depth"].float(), "proprio": batch["proprio"]}, batch["h0"],
-                                 batch["starts"])
+def distill_loss(mean: torch.Tensor, aux: torch.Tensor, batch: dict, teacher_std: torch.Tensor, cfg: StudentCfg):
+    """Imitation (+ aux) loss of the student's outputs on stored sequences, all (L, B, ...)."""
     weight = 1.0 / teacher_std.square() if cfg.std_weighted else torch.ones_like(teacher_std)
     imitation = ((mean - batch["label"]).square() * weight).mean()
     aux_loss = (aux - batch["aux_target"]).square().mean()
     return imitation + cfg.aux_coef * aux_loss, imitation, aux_loss
 
 
-def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: torch.Generator) -> dict:
-    """Minibatches of whole sequences (world x time chunk), TBPTT over seq_len steps."""
+def ppo_surrogate(mean: torch.Tensor, log_std: torch.Tensor, batch: dict, cfg: StudentCfg):
+    """Clipped PPO surrogate of the stored sampled actions under the student's current Gaussian (L, B, A); the
+    teacher's ppo_update policy loss. Returns (loss, KL(old || new) k3 estimate, clip fraction)."""
+    log_ratio = gaussian_log_prob(batch["actions"], mean, log_std) - batch["log_probs"]
+    ratio = log_ratio.exp()
+    adv, mask = batch["advantages"], batch["acted"]
+    # L_clip = E[max(-A r, -A clip(r, 1-eps, 1+eps))], over the steps whose action reached the robot
+    clipped = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
+    loss = (clipped * mask).sum() / mask.sum().clamp_min(1.0)
+    with torch.no_grad():
+        kl = ((ratio - 1) - log_ratio).mean()  # k3 estimator (Schulman 2020), >= 0
+        clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
+    return loss, kl, clip_frac
+
+
+def critic_loss(critic: StudentCritic, batch: dict, cfg: StudentCfg) -> torch.Tensor:
+    """0.5 * E[(V - R)^2] in normalised units, with the teacher's value clipping around the rollout's values."""
+    value_n = critic.sequence({k: batch["critic_obs/" + k] for k in critic.keys}, batch["critic_h0"], batch["starts"])
+    err = (value_n - batch["returns_n"]).square()
+    if cfg.value_clip is not None:
+        # V_clip = V_old + clip(V - V_old, -c, c); L_V = 0.5 * E[max((V - R)^2, (V_clip - R)^2)]
+        old = batch["old_values_n"]
+        value_clipped = old + (value_n - old).clamp(-cfg.value_clip, cfg.value_clip)
+        err = torch.max(err, (value_clipped - batch["returns_n"]).square())
+    return 0.5 * err.mean()
+
+
+def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: torch.Generator,
+           critic: StudentCritic | None = None, critic_optimizer=None, ppo_active: bool = False) -> dict:
+    """Minibatches of whole sequences (world x time chunk), TBPTT over seq_len steps.
+
+    Without a critic: the DAgger update. With one (ppo_coef > 0): GAE over the rollout, and every minibatch also
+    takes a critic step; ppo_active adds ppo_coef x the PPO surrogate to the student's loss (one backward, one clip,
+    one Adam step, as before). The PPO keys are NaN while it is off.
+    """
+    if ppo_active and critic is None:
+        raise ValueError("the PPO term needs the critic")
     T, N, L = cfg.horizon, cfg.num_envs, cfg.seq_len
     chunks = T // L
+    dev = buf["label"].device
 
     def chunked(x):  # (T, N, ...) -> (L, chunks * N, ...): one column per stored sequence
         return x.reshape(chunks, L, N, *x.shape[2:]).transpose(0, 1).reshape(L, chunks * N, *x.shape[2:])
 
+    def chunked_h0(h):  # (chunks, S, N, H) -> (S, chunks * N, H), columns as chunked()
+        return h.permute(1, 0, 2, 3).reshape(h.shape[1], chunks * N, -1)
+
     data = {k: chunked(buf[k]) for k in ("depth", "proprio", "starts", "label", "aux_target")}
-    h0 = buf["h0"].permute(1, 0, 2, 3).reshape(buf["h0"].shape[1], chunks * N, -1)  # (S, chunks*N, H)
-    stats = torch.zeros(3, device=buf["label"].device)
+    h0 = chunked_h0(buf["h0"])
+    names = ["loss/total", "loss/imitation", "loss/aux"]
+    if critic is not None:
+        names += ["loss/value", "loss/ppo", "ppo/kl", "ppo/clip_frac"]
+        # time-outs end an episode like any other end (TeacherCfg.bootstrap_timeouts default False)
+        advantages, returns = compute_gae(buf["rewards"], buf["values"], buf["dones"], buf["last_value"], cfg.gamma,
+                                          cfg.lam)
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)  # whole-batch, as the teacher
+        if critic.value_normalizer is not None:
+            critic.value_normalizer.update(returns)  # first, as the teacher's ppo_update
+        data.update(actions=chunked(buf["actions"]), log_probs=chunked(buf["log_probs"]),
+                    acted=chunked(buf["acted"]).float(), advantages=chunked(advantages),
+                    returns_n=chunked(critic.normalize_value(returns)),
+                    old_values_n=chunked(critic.normalize_value(buf["values"])),
+                    **{"critic_obs/" + k: chunked(v) for k, v in buf["critic_obs"].items()})
+        critic_h0 = chunked_h0(buf["critic_h0"])
+    off = torch.full((), math.nan, device=dev)
+    stats = torch.zeros(len(names), device=dev)
     steps = 0
     for _ in range(cfg.epochs):
-        order = torch.randperm(chunks * N, generator=gen).to(buf["label"].device)
+        order = torch.randperm(chunks * N, generator=gen).to(dev)
         for mb in order.chunk(cfg.num_minibatches):
             batch = {k: v[:, mb] for k, v in data.items()}
             batch["h0"] = h0[:, mb]
             batch["starts"] = batch["starts"].clone()
             batch["starts"][0] = False  # h0 already is the state after any reset at the chunk's first step
-            loss, imitation, aux = distill_loss(student, batch, teacher_std, cfg)
+            mean, aux = student.sequence({"depth": batch["depth"].float(), "proprio": batch["proprio"]},
+                                         batch["h0"], batch["starts"])
+            loss, imitation, aux_loss = distill_loss(mean, aux, batch, teacher_std, cfg)
+            logged = [imitation, aux_loss]
+            if ppo_active:
+                policy_loss, kl, clip_frac = ppo_surrogate(mean, student.log_std, batch, cfg)
+                loss = loss + cfg.ppo_coef * policy_loss
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             all_reduce_grads_(student.parameters())  # torchrun: mean gradient over ranks (no-op in one process)
             torch.nn.utils.clip_grad_norm_(student.parameters(), cfg.max_grad_norm)
             optimizer.step()
-            stats += torch.stack([loss.detach(), imitation.detach(), aux.detach()])
+            if critic is not None:  # disjoint parameters and graph: its own backward, clip and Adam
+                batch["critic_h0"] = critic_h0[:, mb]
+                value_loss = critic_loss(critic, batch, cfg)
+                critic_optimizer.zero_grad(set_to_none=True)
+                value_loss.backward()
+                all_reduce_grads_(critic.parameters())
+                torch.nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
+                critic_optimizer.step()
+                logged += [value_loss] + ([policy_loss, kl, clip_frac] if ppo_active else [off, off, off])
+            stats += torch.stack([loss.detach()] + [x.detach() for x in logged])
             steps += 1
-    return dict(zip(("loss/total", "loss/imitation", "loss/aux"), all_reduce_mean_(stats / steps).tolist()))
+    return dict(zip(names, all_reduce_mean_(stats / steps).tolist()))
 
 
-def make_checkpoint(cfg: StudentCfg, student: StudentPolicy, optimizer, env, gen: torch.Generator,
-                    counters: dict) -> dict:
+COUNTERS = {"update": 0, "env_steps": 0, "wall_s": 0.0,
+            "imitation_ema": None,  # running mean of loss/imitation (IMITATION_EMA_DECAY), for ppo_start_imitation
+            "ppo_started_at": None}  # updates done when the PPO term joined; None: not (yet)
+
+
+def make_checkpoint(cfg: StudentCfg, student: StudentPolicy, optimizer, env, gen: torch.Generator, counters: dict,
+                    critic: StudentCritic | None = None, critic_optimizer=None) -> dict:
     """Everything the next update depends on, as plain data (see models.save_checkpoint)."""
-    return {"format": CHECKPOINT_FORMAT, "student": student.state_dict(), "model": student.describe(),
-            "optimizer": optimizer.state_dict(), "env": env.state_dict(),  # env: its toss RNG (curricula frozen)
-            "update": counters["update"], "env_steps": counters["env_steps"], "wall_s": counters["wall_s"],
-            "rng": {**capture_rng_state(), "shuffle": gen.get_state()},  # shuffle: the minibatch order
-            "config": dataclasses.asdict(cfg), "teacher": cfg.teacher}
+    payload = {"format": CHECKPOINT_FORMAT, "student": student.state_dict(), "model": student.describe(),
+               "optimizer": optimizer.state_dict(), "env": env.state_dict(),  # env: its toss RNG (curricula frozen)
+               **{k: counters[k] for k in COUNTERS},
+               "rng": {**capture_rng_state(), "shuffle": gen.get_state()},  # shuffle: the minibatch order
+               "config": dataclasses.asdict(cfg), "teacher": cfg.teacher}
+    if critic is not None:  # the PPO term's value function (with its value normaliser) and its Adam
+        payload.update(critic=critic.state_dict(), critic_optimizer=critic_optimizer.state_dict())
+    return payload
 
 
-def restore_checkpoint(payload: dict, path: str, student: StudentPolicy, optimizer, env, gen: torch.Generator) -> dict:
-    """Load a make_checkpoint() payload into live objects (not the global RNGs); returns the counters. Checkpoints
-    written before the env and shuffle states were saved still load (those two then start afresh)."""
+def restore_checkpoint(payload: dict, path: str, student: StudentPolicy, optimizer, env, gen: torch.Generator,
+                       critic: StudentCritic | None = None, critic_optimizer=None) -> dict:
+    """Load a make_checkpoint() payload into live objects (not the global RNGs); returns the counters. Raises
+    CheckpointError. Older checkpoints still load: without env or shuffle state those start afresh; a checkpoint
+    without a critic (a pure DAgger run, resumed with ppo_coef > 0) leaves the critic the teacher's fresh copy."""
     if payload["format"] != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path!r} is not a student checkpoint")
     load_state_checked(student, payload["student"], path, "student")
     load_state_checked(optimizer, payload["optimizer"], path, "optimizer")
+    if critic is not None and "critic" in payload:
+        load_state_checked(critic, payload["critic"], path, "critic")
+        load_state_checked(critic_optimizer, payload["critic_optimizer"], path, "critic_optimizer")
     if "env" in payload:
         env.load_state_dict(payload["env"])
     if "shuffle" in payload.get("rng", {}):
         gen.set_state(payload["rng"]["shuffle"].cpu())
-    return {k: payload[k] for k in ("update", "env_steps", "wall_s")}
+    return {k: payload.get(k, default) for k, default in COUNTERS.items()}
 
 
 def export_onnx(student_path: str, teacher_path: str | None, out: str, device: str = "cpu") -> list[str]:
@@ -229,8 +463,10 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     torch.manual_seed(cfg.seed + rank)
     if teacher is None:
         teacher, teacher_payload = load_teacher(cfg.teacher, cfg.device)
+    cfg = fill_from_teacher(cfg, teacher_payload)
     env = env or make_env(cfg, teacher_payload, rank)
-    resume = load_checkpoint(cfg.resume, cfg.device, ("format", "student", "optimizer", "update")) if cfg.resume else None
+    resume = load_checkpoint(cfg.resume, cfg.device, ("format", "student", "optimizer", "update", "rng")) \
+        if cfg.resume else None
     run_dir = os.path.dirname(os.path.abspath(cfg.resume)) if resume else \
         broadcast_object(os.path.join(cfg.log_dir, cfg.name or time.strftime("student_%Y%m%d-%H%M%S")))
     if main_rank:
@@ -241,25 +477,24 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     student = StudentPolicy(env.obs_dims, env.num_actions, net_cfg).to(cfg.device)
     broadcast_module_(student)  # rank 0's initial weights on every rank
     optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)
+    # the PPO term's value function: the teacher's critic, copied (the same on every rank: no broadcast needed)
+    critic = StudentCritic(teacher).to(cfg.device) if cfg.ppo_coef > 0 else None
+    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr) if critic is not None else None
     gen = torch.Generator().manual_seed(cfg.seed)  # minibatch order, common to all ranks
-    counters = {"update": 0, "env_steps": 0, "wall_s": 0.0}
+    counters = dict(COUNTERS)
     if resume:
-        counters = restore_checkpoint(resume, cfg.resume, student, optimizer, env, gen)
+        counters = restore_checkpoint(resume, cfg.resume, student, optimizer, env, gen, critic, critic_optimizer)
         if rank > 0:  # the checkpoint holds rank 0's env RNG: the others draw tosses of their own
             env.gen.manual_seed(cfg.seed + rank + 7919 * counters["update"])
     teacher_std = torch.exp(teacher._log_std()).detach()  # state-independent sigma of the teacher, (A,)
 
     T, N, dev = cfg.horizon, cfg.num_envs, env.device
-    H, W = cfg.depth_height, cfg.depth_width
-    buf = {"depth": torch.zeros(T, N, 1, H, W, dtype=torch.float16, device=dev),
-           "proprio": torch.zeros(T, N, env.obs_dims["proprio"], device=dev),
-           "starts": torch.zeros(T, N, dtype=torch.bool, device=dev),
-           "label": torch.zeros(T, N, env.num_actions, device=dev),
-           "aux_target": torch.zeros(T, N, 3, device=dev),
-           "h0": torch.zeros(T // cfg.seq_len, student.trunk.state_size, N, cfg.net.rnn_hidden, device=dev)}
+    buf = make_buffer(cfg, env, student, critic)
     obs = env.reset()
     cursor = {"obs": obs, "h_student": student.initial_hidden(N, dev),
               "h_teacher": teacher.initial_hidden(N, dev), "starts": torch.ones(N, dtype=torch.bool, device=dev)}
+    if critic is not None:
+        cursor["h_critic"] = critic.initial_hidden(N, dev)
     if resume:
         if rank == 0:
             restore_rng_state(resume["rng"])
@@ -281,7 +516,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     def save():
         if not main_rank:
             return
-        save_checkpoint(ckpt_path, make_checkpoint(cfg, student, optimizer, env, gen, counters))
+        save_checkpoint(ckpt_path, make_checkpoint(cfg, student, optimizer, env, gen, counters, critic,
+                                                   critic_optimizer))
 
     try:
         # rank 0's clock decides for all ranks, so they leave the loop together
@@ -290,11 +526,23 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
             t0 = time.time()
             for g in optimizer.param_groups:  # linear warm-up
                 g["lr"] = cfg.lr * min(1.0, 0.01 + counters["update"] / max(1, cfg.lr_warmup_updates))
-            cursor, roll = collect(env, student, teacher, buf, cursor, cfg)
+            ppo_active = ppo_should_start(cfg, counters)  # the same on every rank: counters come from reduced stats
+            if ppo_active and counters["ppo_started_at"] is None:
+                counters["ppo_started_at"] = counters["update"]
+                if main_rank:
+                    bar.write(f"PPO term on from update {counters['update'] + 1} (imitation loss running mean "
+                              f"{counters['imitation_ema']})")
+            cursor, roll = collect(env, student, teacher, buf, cursor, cfg, critic)
             roll = {k: all_reduce_sum_(v) for k, v in roll.items()}  # global success rate
-            stats = update(student, optimizer, buf, teacher_std, cfg, gen)
+            stats = update(student, optimizer, buf, teacher_std, cfg, gen, critic, critic_optimizer, ppo_active)
             # after the gradient steps, so the update saw the same normalisation the rollout acted with
             student.proprio_normalizer.update(buf["proprio"])
+            ema = counters["imitation_ema"]
+            counters["imitation_ema"] = stats["loss/imitation"] if ema is None else \
+                IMITATION_EMA_DECAY * ema + (1 - IMITATION_EMA_DECAY) * stats["loss/imitation"]
+            if critic is not None:
+                stats.update({"ppo/active": float(ppo_active), "loss/imitation_ema": counters["imitation_ema"],
+                              "policy/std": float(torch.exp(student.log_std.detach()).mean())})
             counters["update"] += 1
             counters["env_steps"] += T * N * world
             counters["wall_s"] = wall_before + time.time() - start
@@ -309,7 +557,9 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
             for k, v in row.items():
                 if k != "update" and not (isinstance(v, float) and math.isnan(v)):
                     writer.add_scalar(k, v, counters["env_steps"])
-            bar.set_postfix(imit=f"{stats['loss/imitation']:.3f}", aux=f"{stats['loss/aux']:.4f}",
+            ppo_postfix = {"ppo": f"{stats['loss/ppo']:.3f}", "value": f"{stats['loss/value']:.3f}"} \
+                if critic is not None else {}
+            bar.set_postfix(imit=f"{stats['loss/imitation']:.3f}", aux=f"{stats['loss/aux']:.4f}", **ppo_postfix,
                             succ=f"{row['success_rate']:.2f}", sps=f"{row['perf/env_steps_per_s']:.0f}")
             bar.update(1)
             if counters["update"] % cfg.checkpoint_every == 0:

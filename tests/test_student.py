@@ -1,14 +1,20 @@
-"""The depth student: DAgger labels come from the teacher, a distillation update learns, ONNX export matches."""
+"""The depth student: DAgger labels come from the teacher, a distillation update learns, ONNX export matches; the
+optional PPO term (issue 5) leaves pure DAgger untouched, joins the gradient once started, and resumes exactly."""
 
+import copy
+import csv
 import dataclasses
+import math
 import os
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
 import train_student as ts
-from models import ActorCritic, CheckpointError, StudentNetCfg, StudentPolicy, save_checkpoint
+from models import (ActorCritic, ActorCriticCfg, CheckpointError, StudentNetCfg, StudentPolicy, load_checkpoint,
+                    save_checkpoint)
 from test_env import write_user_manifest
 
 DEPTH = (1, 16, 16)
@@ -17,8 +23,9 @@ ACTIONS = 22
 
 
 def small_cfg(**kw):
-    return ts.resolve(ts.StudentCfg(device="cpu", num_envs=2, num_minibatches=1, horizon=4, seq_len=2,
-                                    depth_width=DEPTH[2], depth_height=DEPTH[1], **kw))
+    base = dict(device="cpu", num_envs=2, num_minibatches=1, horizon=4, seq_len=2, depth_width=DEPTH[2],
+                depth_height=DEPTH[1])
+    return ts.fill_from_teacher(ts.resolve(ts.StudentCfg(**{**base, **kw})), None)  # gamma, reward_scale: defaults
 
 
 def test_one_distillation_update_lowers_the_imitation_loss():
@@ -133,3 +140,264 @@ def test_onnx_export_matches_pytorch(tmp_path):
 def test_a_missing_teacher_gives_one_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match="nope.pt"):
         ts.load_teacher(str(tmp_path / "nope.pt"), "cpu")
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# PPO fine-tuning on top of the imitation (issue 5)
+
+TINY_STUDENT = StudentNetCfg(cnn_channels=(4, 8), cnn_features=16, rnn_hidden=16, mlp_hidden=(16,))
+TINY_TEACHER = ActorCriticCfg(rnn_hidden=16, mlp_hidden=(16,), critic_rnn_hidden=16, critic_mlp_hidden=(16,))
+CRITIC_OBS = 16  # size of the synthetic obs["critic"] where no env is involved
+
+
+def tiny_teacher(obs_dims, seed=3):
+    torch.manual_seed(seed)
+    teacher = ActorCritic(obs_dims, ACTIONS, TINY_TEACHER)
+    teacher.update_obs_normalizers({k: torch.randn(64, obs_dims[k]) * 2 + 1 for k in ("policy", "critic")})
+    teacher.value_normalizer.update(torch.randn(64, 1) * 0.3 + 0.5)
+    return teacher.eval().requires_grad_(False)  # as load_teacher leaves it
+
+
+def synthetic_rollout(cfg, student, critic):
+    """A make_buffer() rollout filled with random data, except that the stored actions are samples of the student's
+    own Gaussian on these inputs and their log-probs are the student's (so the PPO ratio starts at 1)."""
+    env = SimpleNamespace(obs_dims={"depth": DEPTH, "proprio": PROPRIO, "critic": CRITIC_OBS}, num_actions=ACTIONS,
+                          device=torch.device("cpu"))
+    buf = ts.make_buffer(cfg, env, student, critic)
+    T, N = cfg.horizon, cfg.num_envs
+    g = torch.Generator().manual_seed(1)
+    buf.update(depth=(torch.rand(T, N, *DEPTH, generator=g) * 3).half(),
+               proprio=torch.randn(T, N, PROPRIO, generator=g),
+               starts=torch.rand(T, N, generator=g) < 0.2, label=torch.rand(T, N, ACTIONS, generator=g) * 2 - 1,
+               aux_target=torch.randn(T, N, 3, generator=g) * 0.1,
+               h0=torch.randn(*buf["h0"].shape, generator=g) * 0.1)
+    if critic is None:
+        return buf
+    buf["critic_obs"]["critic"] = torch.randn(T, N, CRITIC_OBS, generator=g)
+    buf["critic_h0"] = torch.randn(*buf["critic_h0"].shape, generator=g) * 0.1
+    with torch.no_grad():
+        # stored rollouts hold no start at t = 0 of a chunk (h0 is already the reset state): make the data so
+        starts = buf["starts"].clone()
+        starts[::cfg.seq_len] = False
+        buf["starts"] = starts
+        chunk = lambda x: x.reshape(-1, cfg.seq_len, N, *x.shape[2:])
+        means = [student.sequence({"depth": chunk(buf["depth"])[c].float(), "proprio": chunk(buf["proprio"])[c]},
+                                  buf["h0"][c], chunk(starts)[c])[0] for c in range(T // cfg.seq_len)]
+        mean = torch.cat(means)  # (T, N, A)
+        buf["actions"] = mean + torch.exp(student.log_std) * torch.randn(mean.shape, generator=g)
+        buf["log_probs"] = ts.gaussian_log_prob(buf["actions"], mean, student.log_std)
+    buf["values"] = torch.randn(T, N, generator=g) * 0.3
+    buf["rewards"] = torch.randn(T, N, generator=g) * 0.05
+    buf["dones"] = torch.rand(T, N, generator=g) < 0.1
+    buf["acted"] = torch.rand(T, N, generator=g) < 0.9
+    buf["last_value"] = torch.randn(N, generator=g) * 0.3
+    return buf
+
+
+def dagger_update_before_ppo(student, optimizer, buf, teacher_std, cfg, gen):
+    """train_student.update as it was before the PPO term (commit 25ead49), written out: the reference that
+    ppo_coef = 0 must reproduce bit for bit."""
+    T, N, L = cfg.horizon, cfg.num_envs, cfg.seq_len
+    C = T // L
+    chunked = lambda x: x.reshape(C, L, N, *x.shape[2:]).transpose(0, 1).reshape(L, C * N, *x.shape[2:])
+    data = {k: chunked(buf[k]) for k in ("depth", "proprio", "starts", "label", "aux_target")}
+    h0 = buf["h0"].permute(1, 0, 2, 3).reshape(buf["h0"].shape[1], C * N, -1)
+    stats, steps = torch.zeros(3), 0
+    for _ in range(cfg.epochs):
+        for mb in torch.randperm(C * N, generator=gen).chunk(cfg.num_minibatches):
+            batch = {k: v[:, mb] for k, v in data.items()}
+            starts = batch["starts"].clone()
+            starts[0] = False
+            mean, aux = student.sequence({"depth": batch["depth"].float(), "proprio": batch["proprio"]}, h0[:, mb],
+                                         starts)
+            imitation = ((mean - batch["label"]).square() * (1.0 / teacher_std.square())).mean()
+            aux_loss = (aux - batch["aux_target"]).square().mean()
+            loss = imitation + cfg.aux_coef * aux_loss
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(student.parameters(), cfg.max_grad_norm)
+            optimizer.step()
+            stats += torch.stack([loss.detach(), imitation.detach(), aux_loss.detach()])
+            steps += 1
+    return dict(zip(("loss/total", "loss/imitation", "loss/aux"), (stats / steps).tolist()))
+
+
+def student_and_optimizer(cfg, seed=0):
+    torch.manual_seed(seed)
+    student = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS, TINY_STUDENT)
+    return student, torch.optim.Adam(student.parameters(), lr=3e-3)
+
+
+def test_without_the_ppo_term_the_update_is_the_dagger_update():
+    cfg = small_cfg(num_envs=4, num_minibatches=2, epochs=2, horizon=4, seq_len=2, ppo_coef=0.5)
+    teacher_std = torch.full((ACTIONS,), 0.5)
+    ref_student, ref_opt = student_and_optimizer(cfg)
+    critic = ts.StudentCritic(tiny_teacher({"policy": CRITIC_OBS, "critic": CRITIC_OBS}))
+    buf = synthetic_rollout(cfg, ref_student, critic)
+    runs = {}
+    for name in ("reference", "ppo_coef 0", "critic, PPO not started"):
+        student, optimizer = student_and_optimizer(cfg)
+        run_critic = copy.deepcopy(critic) if name == "critic, PPO not started" else None
+        critic_opt = torch.optim.Adam(run_critic.parameters(), lr=cfg.critic_lr) if run_critic else None
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(2):  # the second update also exercises Adam's moments
+            if name == "reference":
+                stats = dagger_update_before_ppo(student, optimizer, buf, teacher_std, cfg, gen)
+            else:
+                stats = ts.update(student, optimizer, buf, teacher_std, dataclasses.replace(
+                    cfg, ppo_coef=0.0 if name == "ppo_coef 0" else 0.5), gen, run_critic, critic_opt, False)
+        runs[name] = (student.state_dict(), stats, run_critic)
+    ref_params, ref_stats, _ = runs["reference"]
+    for name in ("ppo_coef 0", "critic, PPO not started"):
+        params, stats, _ = runs[name]
+        assert all(torch.equal(params[k], ref_params[k]) for k in ref_params), name  # bit for bit
+        assert {k: stats[k] for k in ref_stats} == ref_stats, name
+    assert set(runs["ppo_coef 0"][1]) == set(ref_stats)  # no PPO columns when it is off
+    stats, trained_critic = runs["critic, PPO not started"][1:]
+    # the critic learns meanwhile (so its values are the student's when the term joins); the PPO columns wait
+    assert math.isfinite(stats["loss/value"]) and math.isnan(stats["loss/ppo"]) and math.isnan(stats["ppo/kl"])
+    assert not torch.equal(trained_critic.value_head.weight, critic.value_head.weight)
+
+
+def test_once_started_the_ppo_term_is_in_the_students_gradient():
+    cfg = small_cfg(num_envs=4, ppo_coef=0.5)  # one epoch, one minibatch: the ratio is exactly the stored one's
+    teacher_std = torch.full((ACTIONS,), 0.5)
+    critic = ts.StudentCritic(tiny_teacher({"policy": CRITIC_OBS, "critic": CRITIC_OBS}))
+    buf = synthetic_rollout(cfg, student_and_optimizer(cfg)[0], critic)
+    out = {}
+    for active in (False, True):
+        student, optimizer = student_and_optimizer(cfg)
+        run_critic = copy.deepcopy(critic)
+        critic_opt = torch.optim.Adam(run_critic.parameters(), lr=cfg.critic_lr)
+        log_std0 = student.log_std.detach().clone()
+        stats = ts.update(student, optimizer, buf, teacher_std, cfg, torch.Generator().manual_seed(0), run_critic,
+                          critic_opt, ppo_active=active)
+        out[active] = (student, run_critic, stats, log_std0)
+    off, on = out[False], out[True]
+    # imitation and aux ignore sigma: only the surrogate moves log_std
+    assert torch.equal(off[0].log_std, off[3])
+    assert not torch.allclose(on[0].log_std, on[3])
+    assert not torch.equal(on[0].action_mean.weight, off[0].action_mean.weight)
+    stats = on[2]
+    assert all(math.isfinite(stats[k]) for k in ("loss/ppo", "ppo/kl", "ppo/clip_frac", "loss/value"))
+    assert stats["ppo/kl"] < 1e-6 and stats["ppo/clip_frac"] == 0.0  # stored log-probs = the student's own
+    assert stats["loss/total"] == pytest.approx(stats["loss/imitation"] + cfg.aux_coef * stats["loss/aux"]
+                                                + cfg.ppo_coef * stats["loss/ppo"], rel=1e-5)
+    # the critic's step does not depend on the student's loss; its value normaliser took in the returns
+    assert on[1].value_normalizer.count == critic.value_normalizer.count + cfg.horizon * cfg.num_envs
+    assert all(torch.equal(a, b) for a, b in zip(on[1].state_dict().values(), off[1].state_dict().values()))
+
+
+def test_the_ppo_term_starts_by_update_count_and_imitation_threshold():
+    counters = lambda update, ema, started=None: {"update": update, "imitation_ema": ema, "ppo_started_at": started}
+    cfg = ts.StudentCfg(ppo_coef=0.1, ppo_start_update=3)
+    assert not ts.ppo_should_start(cfg, counters(2, 0.0)) and ts.ppo_should_start(cfg, counters(3, 9.0))
+    assert not ts.ppo_should_start(dataclasses.replace(cfg, ppo_coef=0.0), counters(100, 0.0))
+    thr = dataclasses.replace(cfg, ppo_start_imitation=0.5)
+    assert not ts.ppo_should_start(thr, counters(10, 0.6)) and not ts.ppo_should_start(thr, counters(10, None))
+    assert ts.ppo_should_start(thr, counters(10, 0.5)) and not ts.ppo_should_start(thr, counters(2, 0.1))
+    assert ts.ppo_should_start(thr, counters(10, 5.0, started=7))  # latched: a later rise does not switch it off
+    with pytest.raises(ValueError, match="action_noise"):
+        small_cfg(ppo_coef=0.1, action_noise=False)
+
+
+def test_collect_stores_what_the_ppo_term_needs(depth_env_small):
+    env = depth_env_small
+    cfg = small_cfg(ppo_coef=0.5)
+    teacher = tiny_teacher(env.obs_dims)
+    torch.manual_seed(0)
+    student = StudentPolicy(env.obs_dims, env.num_actions, TINY_STUDENT)
+    critic = ts.StudentCritic(teacher)
+    buf = ts.make_buffer(cfg, env, student, critic)
+    obs = env.reset()
+    N = cfg.num_envs
+    # the copy is the teacher's value function
+    v_teacher = teacher.value(obs, teacher.initial_hidden(N))[0]
+    assert torch.allclose(critic.value(obs, critic.initial_hidden(N))[0], v_teacher, atol=1e-6)
+    cursor = {"obs": obs, "h_student": student.initial_hidden(N), "h_teacher": teacher.initial_hidden(N),
+              "h_critic": critic.initial_hidden(N), "starts": torch.ones(N, dtype=torch.bool)}
+    ts.collect(env, student, teacher, buf, cursor, cfg, critic)
+    with torch.no_grad():  # re-evaluated from the stored data, as the update does (chunk 0: h0 is the zero state)
+        L = cfg.seq_len
+        mean, _ = student.sequence({"depth": buf["depth"][:L].float(), "proprio": buf["proprio"][:L]}, buf["h0"][0],
+                                   buf["starts"][:L])
+        value_n = critic.sequence({"critic": buf["critic_obs"]["critic"][:L]}, buf["critic_h0"][0], buf["starts"][:L])
+    log_prob = ts.gaussian_log_prob(buf["actions"][:L], mean, student.log_std)
+    assert torch.allclose(log_prob, buf["log_probs"][:L], atol=1e-3)  # depth is stored as float16
+    assert torch.allclose(critic.normalize_value(buf["values"][:L]), value_n, atol=1e-5)
+    assert not torch.equal(buf["actions"], buf["actions"].clamp(-0.3, 0.3))  # noisy, unclipped samples stored
+    assert torch.isfinite(buf["rewards"]).all() and buf["rewards"].abs().sum() > 0
+    assert buf["acted"].any() and torch.isfinite(buf["last_value"]).all()
+
+
+def test_update_after_a_ppo_checkpoint_equals_the_uninterrupted_update(depth_env_small, tmp_path):
+    """Compared on a STORED rollout, as the teacher's resume test: the resumed run restarts its episodes and CPU
+    physics need not be bit-deterministic; the update is. What it reads must all come from the checkpoint: student,
+    critic (and its value normaliser), both Adams, the minibatch-shuffle RNG."""
+    env = depth_env_small
+    # 8 sequences in 2 minibatches: a wrong shuffle state gives another split
+    cfg = small_cfg(ppo_coef=0.5, ppo_start_update=0, num_minibatches=2, horizon=8)
+    teacher = tiny_teacher(env.obs_dims)
+    teacher_std = torch.exp(teacher._log_std())
+
+    def fresh(seed):
+        torch.manual_seed(seed)
+        student = StudentPolicy(env.obs_dims, env.num_actions, TINY_STUDENT)
+        optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)
+        critic = ts.StudentCritic(teacher)
+        return student, optimizer, critic, torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr), \
+            torch.Generator().manual_seed(seed)
+
+    student, optimizer, critic, critic_opt, gen = fresh(0)
+    buf = ts.make_buffer(cfg, env, student, critic)
+    N = cfg.num_envs
+    cursor = {"obs": env.reset(), "h_student": student.initial_hidden(N), "h_teacher": teacher.initial_hidden(N),
+              "h_critic": critic.initial_hidden(N), "starts": torch.ones(N, dtype=torch.bool)}
+    cursor, _ = ts.collect(env, student, teacher, buf, cursor, cfg, critic)
+    ts.update(student, optimizer, buf, teacher_std, cfg, gen, critic, critic_opt, ppo_active=True)
+    student.proprio_normalizer.update(buf["proprio"])
+    counters = {"update": 1, "env_steps": cfg.horizon * N, "wall_s": 1.0, "imitation_ema": 0.25, "ppo_started_at": 0}
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, ts.make_checkpoint(cfg, student, optimizer, env, gen, counters, critic, critic_opt))
+
+    ts.collect(env, student, teacher, buf, cursor, cfg, critic)
+    rollout = copy.deepcopy(buf)
+    stats = ts.update(student, optimizer, buf, teacher_std, cfg, gen, critic, critic_opt, ppo_active=True)
+
+    student2, optimizer2, critic2, critic_opt2, gen2 = fresh(123)  # a fresh process: other init, other RNG
+    got = ts.restore_checkpoint(load_checkpoint(path), str(path), student2, optimizer2, env, gen2, critic2, critic_opt2)
+    assert got == counters
+    stats2 = ts.update(student2, optimizer2, rollout, teacher_std, cfg, gen2, critic2, critic_opt2, ppo_active=True)
+    assert stats2 == pytest.approx(stats, rel=1e-6, nan_ok=False)
+    for a, b in ((student, student2), (critic, critic2)):
+        sa, sb = a.state_dict(), b.state_dict()
+        assert sa.keys() == sb.keys()
+        for k in sa:
+            assert torch.allclose(sa[k], sb[k], rtol=1e-6, atol=1e-7), k
+    saved = load_checkpoint(path)
+    assert not torch.allclose(saved["critic"]["value_head.weight"], critic.value_head.weight)  # it did update
+    assert not torch.allclose(saved["student"]["log_std"], student.log_std)
+
+
+def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path):
+    env = depth_env_small
+    teacher = tiny_teacher(env.obs_dims)
+    payload = {"config": {"gamma": 0.98, "reward_scale": 0.02}}  # the teacher run's constants
+    cfg = ts.StudentCfg(name="ppo", log_dir=str(tmp_path), device="cpu", num_envs=2, num_minibatches=1, horizon=4,
+                        seq_len=2, depth_width=DEPTH[2], depth_height=DEPTH[1], max_minutes=None, max_updates=2,
+                        checkpoint_every=1, net=TINY_STUDENT, ppo_coef=0.5, ppo_start_update=1)
+    first = ts.train(cfg, env=env, teacher=teacher, teacher_payload=payload)
+    saved = load_checkpoint(first["checkpoint"])
+    assert saved["ppo_started_at"] == 1 and {"critic", "critic_optimizer"} <= set(saved)
+    assert saved["config"]["gamma"] == 0.98 and saved["config"]["reward_scale"] == 0.02  # None -> the teacher's
+    second = ts.train(dataclasses.replace(cfg, max_updates=3, resume=first["checkpoint"]), env=env, teacher=teacher,
+                      teacher_payload=payload)
+    assert second["update"] == 3
+    with open(os.path.join(first["run_dir"], "progress.csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["update"]) for r in rows] == [1, 2, 3]
+    assert [float(r["ppo/active"]) for r in rows] == [0.0, 1.0, 1.0]
+    assert math.isnan(float(rows[0]["loss/ppo"]))
+    for r in rows[1:]:
+        assert all(math.isfinite(float(r[k])) for k in ("loss/ppo", "ppo/kl", "ppo/clip_frac", "loss/value",
+                                                        "loss/imitation_ema", "policy/std"))
