@@ -151,6 +151,39 @@ def test_evaluate_zeroes_state_at_episode_starts_inside_a_sequence(tiny_env, tmp
 # GAE
 
 
+# Balls dropped from 15-20 cm straight onto the open palm, no latency: the easiest catch there is. The untrained
+# policy's random finger targets knock most balls off; closing the fingers over the palm keeps them.
+DROP_TASK_OVERRIDES: dict = dict(
+    objects_start=1, object_curriculum=False, throw_curriculum=False, throw_stage_start=1.0, object_scales=(1.0,),
+    target_x=(0.30, 0.32), target_y=(-0.01, 0.01), target_z=(0.40, 0.41), start_distance=(0.31, 0.33),
+    start_height=(0.55, 0.6), start_azimuth_deg=0.0, speed=(0.5, 3.0), launch_angle_deg=(-90.0, 150.0),
+    spin_deg_s=(0.0, 0.0), overhand_share=0.0, obs_latency_steps=(0, 0), action_latency_steps=(0, 0), episode_s=1.2,
+    hold_s=0.6, refresh_every=2, noise_start_pose=0.0)
+
+
+def test_short_training_raises_success_on_an_easy_task(tmp_path):
+    """About 30k env steps of PPO with the default network on 64 worlds of dropped balls: the success rate of the
+    last 8 updates' episodes clearly beats the first 8 updates' (measured with seed 1: 6.6% -> 22.5%). A fixed lr:
+    the KL of so small a batch is mostly sampling noise, which would drive the adaptive schedule to its floor."""
+    from env import CatchEnv, CatchEnvCfg
+    env = CatchEnv(64, device="cpu", cfg=CatchEnvCfg(seed=1, **DROP_TASK_OVERRIDES))
+    cfg = tt.TeacherCfg(name="learn", log_dir=str(tmp_path), device="cpu", num_envs=64, horizon=16, num_minibatches=4,
+                        max_minutes=None, max_updates=30, checkpoint_every=1000, bench_every=0, seed=1,
+                        lr=5e-4, lr_schedule="fixed")
+    tt.train(cfg, env=env)
+    with open(tmp_path / "learn" / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+
+    def rate(window):
+        episodes = sum(float(r["episode/count"]) for r in window)
+        successes = sum(float(r["success_rate"]) * float(r["episode/count"]) for r in window if r["success_rate"] != "nan")
+        return successes / max(episodes, 1.0), episodes
+
+    (first, n_first), (last, n_last) = rate(rows[:8]), rate(rows[-8:])
+    assert n_first >= 100 and n_last >= 100, (n_first, n_last)
+    assert last >= first + 0.07, f"success {first:.3f} over the first 8 updates, {last:.3f} over the last 8"
+
+
 def test_compute_gae_matches_a_plain_loop():
     g = torch.Generator().manual_seed(0)
     T, N, gamma, lam = 7, 3, 0.9, 0.8
