@@ -939,6 +939,23 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     if env.device.type == "cuda":
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - t0
+    # where the step's time goes: the graph-captured physics alone, and one object refresh (paid every refresh_every
+    # steps by the worlds' batched resets); the rest of ms_per_step is actions, observations, rewards and resets
+    sync = torch.cuda.synchronize if env.device.type == "cuda" else (lambda: None)
+    with env._on_stream():
+        t_p = time.perf_counter()
+        for _ in range(20):
+            env.physics.step()
+        sync()
+        physics_ms = 1000 * (time.perf_counter() - t_p) / 20
+        t_r = time.perf_counter()
+        for _ in range(3):
+            env._refresh(force=True)  # no world waits: the cost of the solver notification and forward kinematics
+        sync()
+        refresh_ms = 1000 * (time.perf_counter() - t_r) / 3
+    env._join()
+    profile = {"physics_ms": round(physics_ms, 2), "refresh_ms": round(refresh_ms, 2),
+               "other_ms": round(1000 * elapsed / steps - physics_ms - refresh_ms / env.cfg.refresh_every, 2)}
     render = {}
     if env.cfg.depth:  # the camera alone: one batched ray-traced depth image per world per call
         renders = max(5, steps // 4)
@@ -953,7 +970,7 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     free, total = torch.cuda.mem_get_info() if env.device.type == "cuda" else (0, 0)
     return {"worlds": num_envs, "env_steps_per_s": round(steps * num_envs / elapsed), "ms_per_step": round(1000 * elapsed / steps, 2),
             "build_s": round(build_s, 1), "gpu_mem_used_gb": round((total - free) / 2**30, 2), "torch_peak_gb": round(mem, 2),
-            "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps, **render}
+            "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps, **profile, **render}
 
 
 def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 21, device: str = "cpu") -> None:
