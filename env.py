@@ -89,6 +89,8 @@ class CatchEnvCfg:
     episode_s: float = 2.6  # s from launch to the end: the longest flights (~1.3 s) plus the hold
     hold_s: float = 0.5  # s the object must stay in the hand at the end for a success
     refresh_every: int = 8  # control steps between object refreshes (see module docstring)
+    capture_refresh: bool = False  # replay the refresh's solver notification from a captured graph (Newton allows
+    #                                capturing it); off until a GPU run shows it faster (docs/benchmarks.md)
     obs_latency_steps: tuple = (7, 10)  # control steps (20 ms each) the observations lag, inclusive
     action_latency_steps: tuple = (0, 1)  # control steps the actions lag: 140-220 ms in all, ~190 ms mean
     # --- noise (std devs of Gaussian observation noise)
@@ -306,6 +308,7 @@ class CatchEnv:
         z = lambda *s, dtype=torch.float32: torch.zeros(*s, device=dev, dtype=dtype)  # noqa: E731
         self.episode_step = z(N, dtype=torch.long)
         self.waiting = torch.ones(N, dtype=torch.bool, device=dev)
+        self._notify_graph, self._notify_flags = None, None  # cfg.capture_refresh: the captured notification
         self.variant = torch.zeros(N, dtype=torch.long, device=dev)
         self.mode = z(N)  # 1 = overhand
         self.obj_mass = z(N)
@@ -752,7 +755,7 @@ class CatchEnv:
         self.gravity_view[:N] = self.gravity
         flags |= int(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
                      | newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES | newton.ModelFlags.MODEL_PROPERTIES)
-        solver.notify_model_changed(flags)
+        self._notify_solver(flags)
         # launch: object at its start pose with its throw velocity and spin
         self.q[:, 22:25] = torch.where(w.unsqueeze(-1), self.toss_start, self.q[:, 22:25])
         self.q[:, 25:29] = torch.where(w.unsqueeze(-1), self.parked_pose[:, 3:], self.q[:, 25:29])
@@ -764,6 +767,21 @@ class CatchEnv:
         self.episode_step = torch.where(w, torch.zeros_like(self.episode_step), self.episode_step)
         self.waiting = torch.zeros_like(self.waiting)
         newton.eval_fk(model, self.physics.state_0.joint_q, self.physics.state_0.joint_qd, self.physics.state_0)
+
+    def _notify_solver(self, flags: int):
+        """The solver's model-change notification: eager, or (cfg.capture_refresh) replayed from a graph captured at
+        the first refresh. It costs ~32 ms at any world count on an H100 eagerly, which is launch and host work."""
+        solver = self.physics.solver
+        if not self.cfg.capture_refresh:
+            solver.notify_model_changed(flags)
+            return
+        if self._notify_graph is None or self._notify_flags != flags:
+            solver.notify_model_changed(flags)  # does this refresh's work and compiles every kernel before capture
+            with wp.ScopedCapture(device=self.wp_device) as capture:
+                solver.notify_model_changed(flags)
+            self._notify_graph, self._notify_flags = capture.graph, flags
+        else:
+            wp.capture_launch(self._notify_graph)
 
     @staticmethod
     def _flight_time(start, vel, target):
@@ -1024,6 +1042,7 @@ def main():
     parser.add_argument("--depth", type=int, nargs="*", default=[],
                         help="with --bench: also time the env with the depth camera on, at these square resolutions (px)")
     parser.add_argument("--skip-plain", action="store_true", help="with --depth: time only the depth-camera runs")
+    parser.add_argument("--capture-refresh", action="store_true", help="CatchEnvCfg.capture_refresh on")
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--make-benchmark-tosses", action="store_true")
     parser.add_argument("--depth-strip", metavar="PNG", help="write a strip of the student's depth images to PNG")
@@ -1035,11 +1054,12 @@ def main():
         depth_strip(args.depth_strip, device=args.device)
         print("wrote", args.depth_strip)
     if args.bench:
+        extra = {"capture_refresh": True} if args.capture_refresh else {}
         for n in [] if args.skip_plain else args.worlds:
-            print(json.dumps(benchmark(n, args.device, args.steps)), flush=True)
+            print(json.dumps({**extra, **benchmark(n, args.device, args.steps, CatchEnvCfg(**extra))}), flush=True)
         for px in args.depth:
             for n in args.worlds:
-                result = benchmark(n, args.device, args.steps, CatchEnvCfg(depth=True, depth_width=px, depth_height=px))
+                result = benchmark(n, args.device, args.steps, CatchEnvCfg(depth=True, depth_width=px, depth_height=px, **extra))
                 print(json.dumps({"depth_px": px, **result}), flush=True)
 
 

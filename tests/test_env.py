@@ -285,3 +285,27 @@ def test_benchmark_tosses_are_committed_and_replayable():
         make_benchmark_tosses(redrawn)
         with open(redrawn) as f:
             assert json.load(f)["tosses"] == tosses, "assets/benchmark_tosses.json is stale: python env.py --make-benchmark-tosses"
+
+
+def test_captured_refresh_matches_the_eager_one():
+    """cfg.capture_refresh replays the solver notification from a graph: the same worlds, the same solver constants."""
+    from env import CatchEnv, CatchEnvCfg
+
+    envs = [CatchEnv(4, "cpu", CatchEnvCfg(seed=3, refresh_every=2, capture_refresh=c)) for c in (False, True)]
+    for e in envs:
+        e.reset()
+    gen = torch.Generator().manual_seed(0)
+    ended = 0
+    for _ in range(60):
+        a = torch.rand(4, envs[0].num_actions, generator=gen) * 2 - 1
+        (_, r0, d0, _), (_, r1, d1, _) = (e.step(a) for e in envs)
+        assert torch.equal(d0, d1)
+        assert torch.allclose(r0, r1, atol=1e-5)
+        ended += int(d0.sum())
+    assert ended >= 2, "no episode ended: the test saw no refresh after the first"
+    assert envs[1]._notify_graph is not None
+    assert torch.allclose(envs[0].q, envs[1].q, atol=1e-5) and torch.allclose(envs[0].qd, envs[1].qd, atol=1e-4)
+    m0, m1 = envs[0].physics.solver.mjw_model, envs[1].physics.solver.mjw_model
+    for name in ("body_mass", "body_inertia", "body_invweight0", "dof_invweight0", "actuator_gainprm", "geom_friction"):
+        a0, a1 = getattr(m0, name).numpy(), getattr(m1, name).numpy()
+        assert np.allclose(a0, a1, rtol=1e-5, atol=1e-6), name
