@@ -56,20 +56,20 @@ class CatchEnvCfg:
     # --- objects
     manifest: str = scene.OBJECT_MANIFEST  # path; a user's manifest in the same format works the same way
     split: str = "train"  # "train" (12 objects) or "novel" (18), paper: 12 training / 18 novel objects
-    object_scales: tuple = (0.8, 0.9, 1.0, 1.15, 1.3, 1.5, 1.65)  # unitless bins; paper sees the hand's limit above 1.5x
-    object_mass_range: tuple = (0.8, 1.2)  # x the manifest mass (scaled with size^3), domain randomisation
+    object_scales: tuple[float, ...] = (0.8, 0.9, 1.0, 1.15, 1.3, 1.5, 1.65)  # unitless bins; paper sees the hand's limit above 1.5x
+    object_mass_range: tuple[float, ...] = (0.8, 1.2)  # x the manifest mass (scaled with size^3), domain randomisation
     object_mass_max: float = 0.6  # kg, the LEAP hand's payload range; heavier draws are clipped
-    object_friction_range: tuple = (0.5, 1.2)  # Coulomb mu of the object, domain randomisation
+    object_friction_range: tuple[float, ...] = (0.5, 1.2)  # Coulomb mu of the object, domain randomisation
     # --- throws (paper: 0.5-9 m/s from 0.5-2.75 m away and 0.25-2 m high into the reach box, 0-150 deg, 0-40 deg/s spin)
-    target_x: tuple = (0.1, 0.45)  # m forward, robot base frame (paper)
-    target_y: tuple = (-0.4, 0.4)  # m sideways (paper)
-    target_z: tuple = (0.2, 0.55)  # m high (paper)
-    start_distance: tuple = (0.5, 2.75)  # m, horizontal distance from the robot base (paper)
-    start_height: tuple = (0.25, 2.0)  # m (paper)
+    target_x: tuple[float, ...] = (0.1, 0.45)  # m forward, robot base frame (paper)
+    target_y: tuple[float, ...] = (-0.4, 0.4)  # m sideways (paper)
+    target_z: tuple[float, ...] = (0.2, 0.55)  # m high (paper)
+    start_distance: tuple[float, ...] = (0.5, 2.75)  # m, horizontal distance from the robot base (paper)
+    start_height: tuple[float, ...] = (0.25, 2.0)  # m (paper)
     start_azimuth_deg: float = 45.0  # deg either side of straight ahead (+x); ours
-    speed: tuple = (0.5, 9.0)  # m/s launch speed (paper)
-    launch_angle_deg: tuple = (0.0, 150.0)  # deg, elevation of the launch velocity (paper)
-    spin_deg_s: tuple = (0.0, 40.0)  # deg/s about a random axis (paper)
+    speed: tuple[float, ...] = (0.5, 9.0)  # m/s launch speed (paper)
+    launch_angle_deg: tuple[float, ...] = (0.0, 150.0)  # deg, elevation of the launch velocity (paper)
+    spin_deg_s: tuple[float, ...] = (0.0, 40.0)  # deg/s about a random axis (paper)
     max_apex: float = 2.5  # m, highest point of a throw (ours: keeps lobs indoors and inside max_range)
     toss_file: str | None = None  # JSON list of tosses to replay world by world (assets/benchmark_tosses.json)
     overhand_share: float = 0.5  # share of overhand (palm-down start) throws; the rest underhand
@@ -91,8 +91,8 @@ class CatchEnvCfg:
     refresh_every: int = 8  # control steps between object refreshes (see module docstring)
     capture_refresh: bool = False  # replay the refresh's solver notification from a captured graph (Newton allows
     #                                capturing it); off until a GPU run shows it faster (docs/benchmarks.md)
-    obs_latency_steps: tuple = (7, 10)  # control steps (20 ms each) the observations lag, inclusive
-    action_latency_steps: tuple = (0, 1)  # control steps the actions lag: 140-220 ms in all, ~190 ms mean
+    obs_latency_steps: tuple[int, ...] = (7, 10)  # control steps (20 ms each) the observations lag, inclusive
+    action_latency_steps: tuple[int, ...] = (0, 1)  # control steps the actions lag: 140-220 ms in all, ~190 ms mean
     # --- noise (std devs of Gaussian observation noise)
     noise_obj_pos: float = 0.01  # m
     noise_obj_rot: float = 0.05  # rad
@@ -104,8 +104,8 @@ class CatchEnvCfg:
     noise_start_pose: float = 0.05  # rad on every robot joint at episode start
     # --- domain randomisation at refresh
     gravity_noise: float = 0.1  # m/s^2 per axis around (0, 0, -9.81)
-    robot_mass_range: tuple = (0.9, 1.1)  # x every robot link mass
-    pd_gain_range: tuple = (0.85, 1.15)  # x every PD gain
+    robot_mass_range: tuple[float, ...] = (0.9, 1.1)  # x every robot link mass
+    pd_gain_range: tuple[float, ...] = (0.85, 1.15)  # x every PD gain
     # --- actions
     arm_action_scale: float = 1.0  # x the published joint speed (pi rad/s) per unit action: arm targets move by a * v_max * dt
     hand_action: str = "absolute"  # "absolute": a in [-1, 1] maps onto the joint range (LEAP_Hand_Sim style)

@@ -45,7 +45,7 @@ import torch.nn as nn
 
 from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
-                    capture_rng_state, config_from_args, init_distributed, load_policy, is_main, load_checkpoint,
+                    capture_rng_state, config_from_args, dataclass_from_dict, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
 from train_teacher import CsvLog, TeacherCfg, compute_gae
 
@@ -197,10 +197,13 @@ def ppo_should_start(cfg: StudentCfg, counters: dict) -> bool:
 
 
 def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
-    """Depth on, curricula frozen where the teacher ended them."""
+    """The teacher's env settings (its run's --env.<field> choices), depth on, curricula frozen where the teacher
+    ended them."""
     from env import CatchEnv, CatchEnvCfg
-    env_cfg = CatchEnvCfg(depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
-                          throw_curriculum=False, object_curriculum=False, seed=cfg.seed + rank)
+    saved = teacher_payload.get("config", {}).get("env")
+    base = dataclass_from_dict(CatchEnvCfg, saved) if saved else CatchEnvCfg()  # older checkpoints: the defaults
+    env_cfg = dataclasses.replace(base, depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
+                                  throw_curriculum=False, object_curriculum=False, toss_file=None, seed=cfg.seed + rank)
     env = CatchEnv(cfg.num_envs, cfg.device, env_cfg)
     env.load_state_dict(teacher_payload["env"])  # stages as the teacher left them; they no longer move
     if rank > 0:  # the teacher's env RNG came with the state: other ranks draw tosses of their own

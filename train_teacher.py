@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from env import CatchEnvCfg
 from models import (shutdown_distributed, TEACHER_FORMAT, ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
                     all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state, config_from_args,
                     dataclass_from_dict, init_distributed, is_main, load_checkpoint, load_state_checked, reset_hidden,
@@ -86,6 +87,9 @@ class TeacherCfg:
     bench_toss_file: str = "assets/benchmark_tosses.json"  # the 25 fixed throws (CatchEnvCfg.toss_file)
     # --- network (models.ActorCriticCfg; flags --model.<field>) ---
     model: ActorCriticCfg = field(default_factory=ActorCriticCfg)
+    # --- environment (env.CatchEnvCfg: the paper's set-up; flags --env.<field>, e.g. --env.speed 0.5 4; its seed
+    #     is replaced by --seed + rank) ---
+    env: CatchEnvCfg = field(default_factory=CatchEnvCfg)
 
 
 CHECKPOINT_FORMAT = TEACHER_FORMAT
@@ -95,7 +99,8 @@ CHECKPOINT_KEYS = ("format", "agent", "model", "optimizer", "env", "update", "en
 def resolve_cfg(cfg: TeacherCfg, env=None) -> TeacherCfg:
     """Fill the device-dependent None fields and check the sizes fit together."""
     if env is not None:  # a given env fixes device and size
-        cfg = dataclasses.replace(cfg, device=str(env.device), num_envs=env.num_envs)
+        cfg = dataclasses.replace(cfg, device=str(env.device), num_envs=env.num_envs,
+                                  env=getattr(env, "cfg", cfg.env))  # the config saved with the run is the env's
     if cfg.device is None:
         cfg = dataclasses.replace(cfg, device="cuda:0" if torch.cuda.is_available() else "cpu")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -131,9 +136,9 @@ def seed_everything(seed: int) -> None:
 
 
 def make_env(cfg: TeacherCfg, rank: int = 0):
-    """The paper's set-up (CatchEnvCfg defaults) with cfg.num_envs worlds, its RNG seeded by --seed + rank."""
-    from env import CatchEnv, CatchEnvCfg  # imported here so this file imports (and its tests run) without Newton
-    return CatchEnv(cfg.num_envs, device=cfg.device, cfg=CatchEnvCfg(seed=cfg.seed + rank))
+    """cfg.env (the paper's set-up unless --env.<field> says otherwise) with cfg.num_envs worlds, seeded --seed + rank."""
+    from env import CatchEnv
+    return CatchEnv(cfg.num_envs, device=cfg.device, cfg=dataclasses.replace(cfg.env, seed=cfg.seed + rank))
 
 
 def make_bench_env(cfg: TeacherCfg, env):
@@ -141,8 +146,8 @@ def make_bench_env(cfg: TeacherCfg, env):
     if not os.path.isfile(cfg.bench_toss_file):
         warnings.warn(f"benchmark toss file {cfg.bench_toss_file!r} not found: benchmark disabled")
         return None
-    from env import CatchEnv, CatchEnvCfg
-    base = getattr(env, "cfg", None) or CatchEnvCfg()
+    from env import CatchEnv
+    base = getattr(env, "cfg", None) or cfg.env
     return CatchEnv(25, device=cfg.device, cfg=dataclasses.replace(base, toss_file=cfg.bench_toss_file))
 
 

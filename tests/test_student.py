@@ -401,3 +401,21 @@ def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path):
     for r in rows[1:]:
         assert all(math.isfinite(float(r[k])) for k in ("loss/ppo", "ppo/kl", "ppo/clip_frac", "loss/value",
                                                         "loss/imitation_ema", "policy/std"))
+
+
+def test_the_student_trains_on_the_teachers_env_settings(depth_env_small):
+    """A teacher trained with --env.<field> choices: the student's env takes them over, with its depth camera on and
+    the curricula frozen at the teacher's stages."""
+    from env import CatchEnvCfg
+
+    teacher_env_cfg = dataclasses.replace(depth_env_small.cfg, depth=False, speed=(0.5, 3.0), obs_latency_steps=(2, 3))
+    payload = {"config": {"env": dataclasses.asdict(teacher_env_cfg)}, "env": depth_env_small.state_dict()}
+    cfg = small_cfg()
+    env = ts.make_env(cfg, payload)
+    assert env.cfg.speed == (0.5, 3.0) and env.cfg.obs_latency_steps == (2, 3)
+    assert env.cfg.manifest == teacher_env_cfg.manifest
+    assert env.cfg.depth and (env.cfg.depth_height, env.cfg.depth_width) == DEPTH[1:]
+    assert not env.cfg.throw_curriculum and not env.cfg.object_curriculum
+    assert env.throw_stage == depth_env_small.throw_stage
+    old = ts.make_env(cfg, {"env": depth_env_small.state_dict()})  # a checkpoint without env settings: the defaults
+    assert old.cfg.speed == CatchEnvCfg().speed

@@ -368,9 +368,12 @@ def test_checkpoint_of_another_network_gives_shape_error(tiny_env, tmp_path):
 def test_config_from_args(capsys):
     cfg = config_from_args(tt.TeacherCfg, ["--num-envs", "64", "--bootstrap-timeouts", "--max-minutes", "none",
                                            "--model.rnn-type", "lstm", "--model.mlp-hidden", "64", "32",
-                                           "--no-model.asymmetric-critic", "--lr", "3e-4"])
+                                           "--no-model.asymmetric-critic", "--lr", "3e-4",
+                                           "--env.speed", "0.5", "4", "--env.obs-latency-steps", "0", "0",
+                                           "--env.capture-refresh"])
     assert cfg.num_envs == 64 and cfg.bootstrap_timeouts is True and cfg.max_minutes is None and cfg.lr == 3e-4
     assert cfg.model.rnn_type == "lstm" and cfg.model.mlp_hidden == (64, 32) and cfg.model.asymmetric_critic is False
+    assert cfg.env.speed == (0.5, 4.0) and cfg.env.obs_latency_steps == (0, 0) and cfg.env.capture_refresh is True
     assert config_from_args(tt.TeacherCfg, []) == tt.TeacherCfg()
 
     with pytest.raises(SystemExit):
@@ -386,4 +389,5 @@ def test_config_from_args(capsys):
     assert dataclass_from_dict(tt.TeacherCfg, saved) == cfg
     resumed = config_from_args(tt.TeacherCfg, ["--max-updates", "9"], defaults=cfg)  # --resume: saved cfg as default
     assert resumed.num_envs == 64 and resumed.max_updates == 9
+    assert resumed.env == cfg.env  # the env settings come back with the run
 
