@@ -28,7 +28,6 @@ refresh), none otherwise.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
@@ -958,7 +957,9 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - t0
     # where the step's time goes: the graph-captured physics alone, and one object refresh (paid every refresh_every
-    # steps by the worlds' batched resets); the rest of ms_per_step is actions, observations, rewards and resets
+    # steps by the worlds' batched resets); the rest of ms_per_step is actions, observations, rewards and resets.
+    # other_ms assumes a refresh every refresh_every steps, as at thousands of worlds, where some world always waits;
+    # with a few worlds refreshes are skipped and it reads low (even negative)
     sync = torch.cuda.synchronize if env.device.type == "cuda" else (lambda: None)
     with env._on_stream():
         t_p = time.perf_counter()
@@ -980,8 +981,7 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
         t_r = time.perf_counter()
         for _ in range(renders):
             env.render_depth()
-        if env.device.type == "cuda":
-            torch.cuda.synchronize()
+        sync()
         render_s = time.perf_counter() - t_r
         render = {"depth_frames_per_s": round(renders * num_envs / render_s), "ms_per_render": round(1000 * render_s / renders, 2)}
     mem = torch.cuda.max_memory_allocated() / 2**30 if env.device.type == "cuda" else float("nan")
@@ -1000,13 +1000,13 @@ def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 21, device
 
     with open(BENCHMARK_TOSSES) as f:
         tosses = json.load(f)["tosses"]
-    cfg = CatchEnvCfg(depth=True, depth_width=px, depth_height=px, toss_file=None, throw_curriculum=False,
-                      object_curriculum=False)
     tmp = path + ".toss.json"
     with open(tmp, "w") as f:
         json.dump({"tosses": tosses[toss:toss + 1]}, f)
+    cfg = CatchEnvCfg(depth=True, depth_width=px, depth_height=px, toss_file=tmp, throw_curriculum=False,
+                      object_curriculum=False)
     try:
-        env = CatchEnv(1, device, dataclasses.replace(cfg, toss_file=tmp))
+        env = CatchEnv(1, device, cfg)
     finally:
         os.remove(tmp)
     obs = env.reset()
