@@ -39,7 +39,7 @@ python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton"
 
 log "env benchmark (random actions): worlds $BENCH_WORLDS"
 run timeout 420 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS"
-run timeout 200 python3 env.py --bench --worlds 8192 --steps "$BENCH_STEPS" --capture-refresh
+run timeout 200 python3 env.py --bench --worlds "${BENCH_WORLDS%% *}" --steps "$BENCH_STEPS" --capture-refresh  # the largest size again
 grep '^{' "$JOB/log.txt" | grep -v depth_px > "$JOB/env_bench.jsonl"
 
 log "teacher training: $WORLDS worlds, $TEACHER_MIN min"
