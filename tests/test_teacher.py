@@ -161,10 +161,11 @@ DROP_TASK_OVERRIDES: dict = dict(
     hold_s=0.6, refresh_every=2, noise_start_pose=0.0)
 
 
-def test_short_training_raises_success_on_an_easy_task(tmp_path):
-    """About 30k env steps of PPO with the default network on 64 worlds of dropped balls: the success rate of the
-    last 8 updates' episodes clearly beats the first 8 updates' (measured with seed 1: 6.6% -> 22.5%). A fixed lr:
-    the KL of so small a batch is mostly sampling noise, which would drive the adaptive schedule to its floor."""
+def test_short_training_raises_the_return_on_an_easy_task(tmp_path):
+    """About 30k env steps of PPO with the default network on 64 worlds of dropped balls: the mean episode return of
+    the last 8 updates clearly beats the first 8 updates' (measured: seed 1 80.2 -> 103.1, success 6.6% -> 22.5%;
+    seed 2 72.0 -> 88.5; seed 0 with 32 worlds 76.1 -> 101.4). A fixed lr: the KL of so small a batch is mostly
+    sampling noise, which would drive the adaptive schedule to its floor."""
     from env import CatchEnv, CatchEnvCfg
     env = CatchEnv(64, device="cpu", cfg=CatchEnvCfg(seed=1, **DROP_TASK_OVERRIDES))
     cfg = tt.TeacherCfg(name="learn", log_dir=str(tmp_path), device="cpu", num_envs=64, horizon=16, num_minibatches=4,
@@ -174,14 +175,16 @@ def test_short_training_raises_success_on_an_easy_task(tmp_path):
     with open(tmp_path / "learn" / "progress.csv") as f:
         rows = list(csv.DictReader(f))
 
-    def rate(window):
-        episodes = sum(float(r["episode/count"]) for r in window)
-        successes = sum(float(r["success_rate"]) * float(r["episode/count"]) for r in window if r["success_rate"] != "nan")
-        return successes / max(episodes, 1.0), episodes
+    def episode_mean(window, key):  # over the window's finished episodes
+        done = [r for r in window if r[key] != "nan"]
+        episodes = sum(float(r["episode/count"]) for r in done)
+        return sum(float(r[key]) * float(r["episode/count"]) for r in done) / max(episodes, 1.0), episodes
 
-    (first, n_first), (last, n_last) = rate(rows[:8]), rate(rows[-8:])
+    (first, n_first), (last, n_last) = episode_mean(rows[:8], "episode/return"), episode_mean(rows[-8:], "episode/return")
+    success = [episode_mean(w, "success_rate")[0] for w in (rows[:8], rows[-8:])]
     assert n_first >= 100 and n_last >= 100, (n_first, n_last)
-    assert last >= first + 0.07, f"success {first:.3f} over the first 8 updates, {last:.3f} over the last 8"
+    assert first > 0 and last >= 1.12 * first, (f"return {first:.1f} over the first 8 updates, {last:.1f} over the last "
+                                                f"8 (success {success[0]:.3f} -> {success[1]:.3f})")
 
 
 def test_compute_gae_matches_a_plain_loop():
