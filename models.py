@@ -243,6 +243,12 @@ class PolicyEval(NamedTuple):
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """log N(actions; mean, diag(exp(log_std))^2), summed over the last (action) dim: (..., A) -> (...)."""
+    z = (actions - mean) * torch.exp(-log_std)
+    return (-0.5 * z.square() - log_std - _HALF_LOG_2PI).sum(-1)
+
+
 class ActorCritic(nn.Module):
     """Recurrent Gaussian actor and (optionally asymmetric) recurrent critic, each with its own trunk.
 
@@ -321,10 +327,6 @@ class ActorCritic(nn.Module):
     def _log_std(self) -> torch.Tensor:
         return self.log_std.clamp(self.cfg.log_std_min, self.cfg.log_std_max)
 
-    def _log_prob(self, actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
-        z = (actions - mean) * torch.exp(-log_std)
-        return (-0.5 * z.square() - log_std - _HALF_LOG_2PI).sum(-1)
-
     # -- acting (one step, rollout) --
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], hidden: dict[str, torch.Tensor]):
@@ -337,7 +339,7 @@ class ActorCritic(nn.Module):
         mean = self.action_mean(feat)
         log_std = self._log_std()
         action = mean + torch.exp(log_std) * torch.randn_like(mean)
-        log_prob = self._log_prob(action, mean, log_std)
+        log_prob = gaussian_log_prob(action, mean, log_std)
         cfeat, h_critic = self.critic.step(obs, hidden["critic"])
         value = self._denormalize_value(self.value_head(cfeat)).squeeze(-1)
         return action, log_prob, value, {"actor": h_actor, "critic": h_critic}
@@ -369,7 +371,7 @@ class ActorCritic(nn.Module):
         feat = self.actor.sequence(obs_seq, hidden0["actor"], done_seq)
         mean = self.action_mean(feat)  # (T, B, A)
         log_std = self._log_std()
-        log_prob = self._log_prob(actions, mean, log_std)
+        log_prob = gaussian_log_prob(actions, mean, log_std)
         entropy = (log_std + 0.5 + _HALF_LOG_2PI).sum(-1).expand(log_prob.shape)  # state-independent sigma
         cfeat = self.critic.sequence(obs_seq, hidden0["critic"], done_seq)
         value = self._denormalize_value(self.value_head(cfeat)).squeeze(-1)

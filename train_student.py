@@ -45,9 +45,9 @@ import torch.nn as nn
 
 from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
-                    capture_rng_state, config_from_args, dataclass_from_dict, init_distributed, load_policy, is_main, load_checkpoint,
+                    capture_rng_state, config_from_args, dataclass_from_dict, gaussian_log_prob, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
-from train_teacher import CsvLog, TeacherCfg, compute_gae
+from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
 CHECKPOINT_FORMAT = STUDENT_FORMAT
 # index of the object-minus-palm vector in the critic (noise-free, undelayed) observation: proprio (74), then obj pos
@@ -177,12 +177,6 @@ class StudentCritic(nn.Module):
         return self.value_head(self.trunk.sequence(self._inputs(obs_seq), hidden0, episode_starts)).squeeze(-1)
 
 
-def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
-    """log N(actions; mean, diag(exp(log_std))^2), summed over the last (action) dim: (..., A) -> (...)."""
-    z = (actions - mean) * torch.exp(-log_std)
-    return (-0.5 * z.square() - log_std).sum(-1) - 0.5 * math.log(2 * math.pi) * actions.shape[-1]
-
-
 def ppo_should_start(cfg: StudentCfg, counters: dict) -> bool:
     """Whether the next update adds the PPO term: after ppo_start_update updates and, if ppo_start_imitation is
     set, once the imitation loss's running mean has come down to it. Latched: once on (counters["ppo_started_at"]
@@ -296,30 +290,16 @@ def distill_loss(mean: torch.Tensor, aux: torch.Tensor, batch: dict, teacher_std
 
 
 def ppo_surrogate(mean: torch.Tensor, log_std: torch.Tensor, batch: dict, cfg: StudentCfg):
-    """Clipped PPO surrogate of the stored sampled actions under the student's current Gaussian (L, B, A); the
-    teacher's ppo_update policy loss. Returns (loss, KL(old || new) k3 estimate, clip fraction)."""
+    """The teacher's clipped PPO surrogate of the stored sampled actions under the student's current Gaussian
+    (L, B, A). Returns (loss, KL(old || new) k3 estimate, clip fraction)."""
     log_ratio = gaussian_log_prob(batch["actions"], mean, log_std) - batch["log_probs"]
-    ratio = log_ratio.exp()
-    adv, mask = batch["advantages"], batch["acted"]
-    # L_clip = E[max(-A r, -A clip(r, 1-eps, 1+eps))], over the steps whose action reached the robot
-    clipped = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
-    loss = (clipped * mask).sum() / mask.sum().clamp_min(1.0)
-    with torch.no_grad():
-        kl = ((ratio - 1) - log_ratio).mean()  # k3 estimator (Schulman 2020), >= 0
-        clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
-    return loss, kl, clip_frac
+    return clipped_surrogate(log_ratio, batch["advantages"], batch["acted"], cfg.clip)
 
 
 def critic_loss(critic: StudentCritic, batch: dict, cfg: StudentCfg) -> torch.Tensor:
-    """0.5 * E[(V - R)^2] in normalised units, with the teacher's value clipping around the rollout's values."""
+    """The teacher's clipped value loss, in normalised units, around the rollout's values."""
     value_n = critic.sequence({k: batch["critic_obs/" + k] for k in critic.keys}, batch["critic_h0"], batch["starts"])
-    err = (value_n - batch["returns_n"]).square()
-    if cfg.value_clip is not None:
-        # V_clip = V_old + clip(V - V_old, -c, c); L_V = 0.5 * E[max((V - R)^2, (V_clip - R)^2)]
-        old = batch["old_values_n"]
-        value_clipped = old + (value_n - old).clamp(-cfg.value_clip, cfg.value_clip)
-        err = torch.max(err, (value_clipped - batch["returns_n"]).square())
-    return 0.5 * err.mean()
+    return clipped_value_loss(value_n, batch["returns_n"], batch["old_values_n"], cfg.value_clip)
 
 
 def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: torch.Generator,

@@ -300,6 +300,30 @@ def compute_gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor
 # PPO update
 
 
+def clipped_surrogate(log_ratio: torch.Tensor, advantages: torch.Tensor, mask: torch.Tensor, clip: float):
+    """PPO's clipped policy loss L_clip = E[max(-A r, -A clip(r, 1-eps, 1+eps))], r = exp(log_ratio), over the steps
+    where mask is 1 (those whose action reached the robot). Returns (loss, KL(old || new) k3 estimate, clip fraction);
+    the last two without gradient."""
+    ratio = log_ratio.exp()
+    clipped = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip, 1 + clip))
+    loss = (clipped * mask).sum() / mask.sum().clamp_min(1.0)
+    with torch.no_grad():
+        kl = ((ratio - 1) - log_ratio).mean()  # k3 estimator (Schulman 2020), >= 0
+        clip_frac = ((ratio - 1).abs() > clip).float().mean()
+    return loss, kl, clip_frac
+
+
+def clipped_value_loss(value_n: torch.Tensor, returns_n: torch.Tensor, old_values_n: torch.Tensor,
+                       value_clip: float | None) -> torch.Tensor:
+    """0.5 * E[max((V - R)^2, (V_clip - R)^2)], V_clip = V_old + clip(V - V_old, -c, c) (rl_games clip_value), in
+    normalised value units; value_clip None: plain 0.5 * E[(V - R)^2]."""
+    err = (value_n - returns_n).square()
+    if value_clip is not None:
+        value_clipped = old_values_n + (value_n - old_values_n).clamp(-value_clip, value_clip)
+        err = torch.max(err, (value_clipped - returns_n).square())
+    return 0.5 * err.mean()
+
+
 def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: dict, cfg: TeacherCfg,
                shuffle_rng: torch.Generator) -> dict[str, torch.Tensor]:
     """cfg.epochs passes of clipped PPO over the rollout, in minibatches of whole seq_len-step sequences.
@@ -345,21 +369,10 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
             idx = order[i * per_mb:(i + 1) * per_mb]
             ev = agent.evaluate({k: v[:, idx] for k, v in obs.items()}, {k: h[:, idx] for k, h in hidden0.items()},
                                 starts[:, idx], actions[:, idx])
-            log_ratio = ev.log_prob - old_log_probs[:, idx]
-            ratio = log_ratio.exp()
-            adv = advantages[:, idx]
-            # L_clip = E[max(-A r, -A clip(r, 1-eps, 1+eps))], over the steps whose action reached the robot
-            mask = acted[:, idx]
-            clipped = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
-            policy_loss = (clipped * mask).sum() / mask.sum().clamp_min(1.0)
-            value_n = agent.normalize_value(ev.value)
-            value_err = (value_n - returns_n[:, idx]).square()
-            if cfg.value_clip is not None:
-                # V_clip = V_old + clip(V - V_old, -c, c); L_V = 0.5 * E[max((V - R)^2, (V_clip - R)^2)]
-                value_clipped = old_values_n[:, idx] + (value_n - old_values_n[:, idx]).clamp(-cfg.value_clip,
-                                                                                              cfg.value_clip)
-                value_err = torch.max(value_err, (value_clipped - returns_n[:, idx]).square())
-            value_loss = 0.5 * value_err.mean()
+            policy_loss, kl, clip_frac = clipped_surrogate(ev.log_prob - old_log_probs[:, idx], advantages[:, idx],
+                                                           acted[:, idx], cfg.clip)
+            value_loss = clipped_value_loss(agent.normalize_value(ev.value), returns_n[:, idx], old_values_n[:, idx],
+                                            cfg.value_clip)
             entropy = ev.entropy.mean()
             # soft bounds on the means (rl_games bound_loss): actions are clipped to [-1, 1], so means far outside
             # stop affecting the env while their log-probs still move
@@ -374,13 +387,10 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
             grad_norm = torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
             optimizer.step()
 
-            with torch.no_grad():
-                kl = ((ratio - 1) - log_ratio).mean()  # k3 estimator of KL(old || new) (Schulman 2020), >= 0
-                epoch_kl += kl
-                for k, v in (("policy", policy_loss), ("value", value_loss), ("entropy", entropy),
-                             ("bounds", bounds_loss), ("kl", kl), ("grad_norm", grad_norm),
-                             ("clip_frac", ((ratio - 1).abs() > cfg.clip).float().mean())):
-                    sums[k] += v.detach()
+            epoch_kl += kl
+            for k, v in (("policy", policy_loss), ("value", value_loss), ("entropy", entropy),
+                         ("bounds", bounds_loss), ("kl", kl), ("grad_norm", grad_norm), ("clip_frac", clip_frac)):
+                sums[k] += v.detach()
         if cfg.lr_schedule == "adaptive":
             # rl_games AdaptiveScheduler, once per epoch on the epoch's mean KL (rl_games 'standard' schedule);
             # per minibatch would need a host sync per minibatch. This .item() is the update's one sync per epoch.

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import train_student as ts
-from models import (ActorCritic, ActorCriticCfg, CheckpointError, StudentNetCfg, StudentPolicy, load_checkpoint,
+from models import (ActorCritic, ActorCriticCfg, CheckpointError, StudentNetCfg, StudentPolicy, gaussian_log_prob, load_checkpoint,
                     save_checkpoint)
 from test_env import write_user_manifest
 
@@ -185,7 +185,7 @@ def synthetic_rollout(cfg, student, critic):
                                   buf["h0"][c], chunk(starts)[c])[0] for c in range(T // cfg.seq_len)]
         mean = torch.cat(means)  # (T, N, A)
         buf["actions"] = mean + torch.exp(student.log_std) * torch.randn(mean.shape, generator=g)
-        buf["log_probs"] = ts.gaussian_log_prob(buf["actions"], mean, student.log_std)
+        buf["log_probs"] = gaussian_log_prob(buf["actions"], mean, student.log_std)
     buf["values"] = torch.randn(T, N, generator=g) * 0.3
     buf["rewards"] = torch.randn(T, N, generator=g) * 0.05
     buf["dones"] = torch.rand(T, N, generator=g) < 0.1
@@ -322,7 +322,7 @@ def test_collect_stores_what_the_ppo_term_needs(depth_env_small):
         mean, _ = student.sequence({"depth": buf["depth"][:L].float(), "proprio": buf["proprio"][:L]}, buf["h0"][0],
                                    buf["starts"][:L])
         value_n = critic.sequence({"critic": buf["critic_obs"]["critic"][:L]}, buf["critic_h0"][0], buf["starts"][:L])
-    log_prob = ts.gaussian_log_prob(buf["actions"][:L], mean, student.log_std)
+    log_prob = gaussian_log_prob(buf["actions"][:L], mean, student.log_std)
     assert torch.allclose(log_prob, buf["log_probs"][:L], atol=1e-3)  # depth is stored as float16
     assert torch.allclose(critic.normalize_value(buf["values"][:L]), value_n, atol=1e-5)
     assert not torch.equal(buf["actions"], buf["actions"].clamp(-0.3, 0.3))  # noisy, unclipped samples stored
