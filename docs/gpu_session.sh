@@ -10,7 +10,7 @@
 set -u
 JOB=${JOB:-/tmp/job}
 WORLDS=${WORLDS:-8192}
-BENCH_WORLDS=${BENCH_WORLDS:-"8192 4096 1024"}
+BENCH_WORLDS=${BENCH_WORLDS:-"8192 4096"}  # last: learning results come first when device time is short
 BENCH_STEPS=${BENCH_STEPS:-100}
 DEPTH_PX=${DEPTH_PX:-"64 128"}
 DEPTH_WORLDS=${DEPTH_WORLDS:-"1024 4096 8192"}
@@ -36,11 +36,6 @@ run() { "$@" 2>&1 | grep -v --line-buffered '^To disable the print warning' >> "
 
 log "start"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >> "$JOB/log.txt" 2>&1
 python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton", newton.__version__, "torch", torch.__version__)' >> "$JOB/log.txt" 2>&1
-
-log "env benchmark (random actions): worlds $BENCH_WORLDS"
-run timeout 420 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS"
-run timeout 200 python3 env.py --bench --worlds "${BENCH_WORLDS%% *}" --steps "$BENCH_STEPS" --capture-refresh  # the largest size again
-grep '^{' "$JOB/log.txt" | grep -v depth_px > "$JOB/env_bench.jsonl"
 
 log "teacher training: $WORLDS worlds, $TEACHER_MIN min"
 run timeout $(python3 -c "print(int($TEACHER_MIN*60+240))") python3 train_teacher.py --name teacher --num-envs "$WORLDS" \
@@ -74,5 +69,10 @@ run timeout 300 python3 evaluate.py --policy student --checkpoint runs/student/c
 log "teacher evaluation: novel objects"
 run timeout 300 python3 evaluate.py --checkpoint checkpoints/teacher.pt --novel --out results/teacher_novel \
     --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+
+log "env benchmark (random actions): worlds $BENCH_WORLDS"
+run timeout 420 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS"
+run timeout 200 python3 env.py --bench --worlds "${BENCH_WORLDS%% *}" --steps "$BENCH_STEPS" --capture-refresh  # the largest size again
+grep '^{' "$JOB/log.txt" | grep -v depth_px > "$JOB/env_bench.jsonl"
 
 log "done"
