@@ -798,7 +798,9 @@ def record_video(policy, env, path: str, worlds: int = 4, episodes: int = 2, siz
             cam.update(env.physics.state_0, transforms, rays, color_image=color, world_indices=world_ids)
             return color.numpy().view(np.uint8).reshape(worlds, H, W, 4)[..., :3].copy()
 
-    tracker = EpisodeTracker(env)
+    # every world of env (not only the filmed ones) writes a record per episode; the buffers grow in sync(), called
+    # each step because this loop reads per-world flags to the host each step anyway
+    tracker = EpisodeTracker(env, capacity=env.num_envs)
     obs = env.reset()
     tracker.start()
     starts = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
@@ -806,6 +808,7 @@ def record_video(policy, env, path: str, worlds: int = 4, episodes: int = 2, siz
     frames, finished = [], [0] * worlds
     for step in range(episodes * (env.max_episode_steps + env.cfg.refresh_every) + 2 * env.cfg.refresh_every):
         waiting_before = env.waiting[:worlds].tolist()
+        tracker.sync(1)
         actions = policy(obs, env, starts)
         obs, _, done, info = env.step(actions)
         tracker.observe(obs, actions, done, info)

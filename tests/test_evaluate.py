@@ -263,7 +263,9 @@ def test_student_checkpoint_loads_and_asks_for_its_depth_camera(env, tmp_path):
 
 
 def test_video_of_two_worlds(env, tmp_path):
-    path = ev.record_video(open_hand(env), env, str(tmp_path / "clip.mp4"), worlds=2, episodes=1, size=(64, 48))
+    # two episodes: every world of the env ends at least twice, more records than the tracker starts with (a GPU run
+    # with 512 worlds overflowed it, a CUDA index assert)
+    path = ev.record_video(open_hand(env), env, str(tmp_path / "clip.mp4"), worlds=2, episodes=2, size=(64, 48))
     assert os.path.getsize(path) > 1000
     from PIL import Image
 
