@@ -28,6 +28,7 @@ refresh), none otherwise.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -932,8 +933,11 @@ def make_benchmark_tosses(path: str = BENCHMARK_TOSSES, count: int = 25, seed: i
 # ----------------------------------------------------------------------------------------------
 # benchmark
 # ----------------------------------------------------------------------------------------------
-def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | None = None) -> dict:
-    """env-steps/s of CatchEnv.step with uniformly random actions, contacts on."""
+def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | None = None,
+              policy_path: str | None = None) -> dict:
+    """env-steps/s of CatchEnv.step with uniformly random actions, contacts on. policy_path: a teacher checkpoint
+    acts instead (its deterministic actions, inference included in the time): a policy that catches keeps objects
+    in the hand, and in-hand contacts cost the solver more than random flailing does."""
     import gc
     gc.collect()  # the previous size's env (reference cycles) must not count in this one's memory
     if torch.cuda.is_available():
@@ -944,14 +948,25 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     env.reset()
     build_s = time.perf_counter() - t0
     gen = torch.Generator(device=env.device).manual_seed(0)
-    for _ in range(20):
-        env.step(torch.rand(num_envs, env.num_actions, device=env.device, generator=gen) * 2 - 1)
+    if policy_path:
+        from evaluate import load_teacher  # lazy: evaluate imports this module
+        policy = load_teacher(policy_path, env.device)
+        policy.check_env(env)
+    else:
+        policy = lambda obs, env, starts: torch.rand(num_envs, env.num_actions, device=env.device,  # noqa: E731
+                                                     generator=gen) * 2 - 1
+    obs, starts = env.reset(), torch.ones(num_envs, dtype=torch.bool, device=env.device)
+    # warm-up: with a policy, long enough for the first throws to arrive and be caught
+    warmup = 20 if not policy_path else env.max_episode_steps // 2
+    for _ in range(warmup):
+        obs, _, starts, _ = env.step(policy(obs, env, starts))
     if env.device.type == "cuda":
         torch.cuda.synchronize()
     t0 = time.perf_counter()
     done_acc = torch.zeros((), device=env.device)
     for _ in range(steps):
-        _, _, done, info = env.step(torch.rand(num_envs, env.num_actions, device=env.device, generator=gen) * 2 - 1)
+        obs, _, done, info = env.step(policy(obs, env, starts))
+        starts = done
         done_acc += done.sum()
     if env.device.type == "cuda":
         torch.cuda.synchronize()
@@ -988,7 +1003,10 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     free, total = torch.cuda.mem_get_info() if env.device.type == "cuda" else (0, 0)
     return {"worlds": num_envs, "env_steps_per_s": round(steps * num_envs / elapsed), "ms_per_step": round(1000 * elapsed / steps, 2),
             "build_s": round(build_s, 1), "gpu_mem_used_gb": round((total - free) / 2**30, 2), "torch_peak_gb": round(mem, 2),
-            "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps, **profile, **render}
+            "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps,
+            # at the end of the run: the collision pipeline's contacts, speculative ones included
+            "contacts_per_world": round(int(env.physics.contacts.rigid_contact_count.numpy()[0]) / num_envs, 2),
+            **profile, **render}
 
 
 def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 21, device: str = "cpu") -> None:
@@ -1043,6 +1061,10 @@ def main():
                         help="with --bench: also time the env with the depth camera on, at these square resolutions (px)")
     parser.add_argument("--skip-plain", action="store_true", help="with --depth: time only the depth-camera runs")
     parser.add_argument("--capture-refresh", action="store_true", help="CatchEnvCfg.capture_refresh on")
+    parser.add_argument("--policy", metavar="CKPT", help="with --bench: a teacher checkpoint acts instead of random "
+                        "actions (realistic in-hand contact load; inference included)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="with --bench: override CatchEnvCfg fields, e.g. solver_iterations=10 substeps=6")
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--make-benchmark-tosses", action="store_true")
     parser.add_argument("--depth-strip", metavar="PNG", help="write a strip of the student's depth images to PNG")
@@ -1055,12 +1077,22 @@ def main():
         print("wrote", args.depth_strip)
     if args.bench:
         extra = {"capture_refresh": True} if args.capture_refresh else {}
+        fields = {f.name: f for f in dataclasses.fields(CatchEnvCfg)}
+        for item in args.set:
+            name, _, value = item.partition("=")
+            if name not in fields or not value:
+                parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of CatchEnvCfg's fields")
+            default = getattr(CatchEnvCfg(), name)
+            extra[name] = (value.lower() in ("1", "true", "yes")) if isinstance(default, bool) else type(default)(value)
+        extra_out = {**extra, "policy": args.policy} if args.policy else extra
         for n in [] if args.skip_plain else args.worlds:
-            print(json.dumps({**extra, **benchmark(n, args.device, args.steps, CatchEnvCfg(**extra))}), flush=True)
+            result = benchmark(n, args.device, args.steps, CatchEnvCfg(**extra), policy_path=args.policy)
+            print(json.dumps({**extra_out, **result}), flush=True)
         for px in args.depth:
             for n in args.worlds:
-                result = benchmark(n, args.device, args.steps, CatchEnvCfg(depth=True, depth_width=px, depth_height=px, **extra))
-                print(json.dumps({"depth_px": px, **result}), flush=True)
+                result = benchmark(n, args.device, args.steps, CatchEnvCfg(depth=True, depth_width=px, depth_height=px, **extra),
+                                   policy_path=args.policy)
+                print(json.dumps({"depth_px": px, **extra_out, **result}), flush=True)
 
 
 if __name__ == "__main__":
