@@ -47,6 +47,7 @@ import rewards  # noqa: E402
 import scene  # noqa: E402
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
+MODE_NAMES = ("underhand", "overhand")  # the throw mode: 0 and 1 in obs, info["mode"] and the toss files
 
 
 @dataclass
@@ -83,6 +84,9 @@ class CatchEnvCfg:
     object_success_threshold: float = 0.6  # success rate of the unlocked set to unlock the next object
     curriculum_ema: float = 0.02  # weight of one refresh's successes in the running success rate
     curriculum_min_episodes: int = 200  # episodes at a stage before it may advance
+    curriculum_per_mode: bool = True  # underhand and overhand throws keep separate curricula (stage, objects, success
+    #                                   rate): the first GPU run caught 60% of easy underhand throws and 0% of
+    #                                   overhand ones, so a shared 0.6 gate never opened for either
     # --- timing (paper: ~190 ms latency)
     physics_dt: float = 0.0025  # s; 9 m/s x 2.5 ms = 22 mm per step, under a phalanx's 22 mm (tests/test_env.py)
     substeps: int = 8  # physics steps per control step: 20 ms control period, 50 Hz policy
@@ -338,14 +342,15 @@ class CatchEnv:
             if count < N:
                 raise ValueError(f"{cfg.toss_file}: {count} tosses for {N} worlds")
 
-        # curricula
-        self.throw_stage = float(cfg.throw_stage_start if cfg.throw_curriculum else 1.0)
-        self.objects_unlocked = int(min(cfg.objects_start, len(objects)) if cfg.object_curriculum else len(objects))
-        self.success_ema = 0.0
-        # finished / successful episodes of the unlocked objects since the last refresh (device counters)
-        self._cur_n = torch.zeros((), device=dev)
-        self._cur_s = torch.zeros((), device=dev)
-        self.stage_episodes = 0
+        # curricula, one track per throw mode (index 0 underhand, 1 overhand; the same values in both unless
+        # cfg.curriculum_per_mode)
+        self.mode_throw_stage = [float(cfg.throw_stage_start if cfg.throw_curriculum else 1.0)] * 2
+        self.mode_objects_unlocked = [int(min(cfg.objects_start, len(objects)) if cfg.object_curriculum else len(objects))] * 2
+        self.mode_success_ema = [0.0, 0.0]
+        self.mode_stage_episodes = [0, 0]
+        # finished / successful episodes of the unlocked objects since the last refresh, per mode (device counters)
+        self._cur_n = torch.zeros(2, device=dev)
+        self._cur_s = torch.zeros(2, device=dev)
         self.total_episodes = 0
         self.total_blowups = 0
 
@@ -414,30 +419,59 @@ class CatchEnv:
         self._join()
         return out
 
+    # the curriculum seen as one: the least advanced mode's stage and object set, the mean success rate; setting a
+    # value sets both modes
+    @property
+    def throw_stage(self) -> float:
+        return min(self.mode_throw_stage)
+
+    @throw_stage.setter
+    def throw_stage(self, value: float) -> None:
+        self.mode_throw_stage = [float(value)] * 2
+
+    @property
+    def objects_unlocked(self) -> int:
+        return min(self.mode_objects_unlocked)
+
+    @objects_unlocked.setter
+    def objects_unlocked(self, value: int) -> None:
+        self.mode_objects_unlocked = [int(value)] * 2
+
+    @property
+    def success_ema(self) -> float:
+        return sum(self.mode_success_ema) / 2
+
     def state_dict(self) -> dict:
         return {
-            "throw_stage": float(self.throw_stage),
-            "objects_unlocked": int(self.objects_unlocked),
-            "success_ema": float(self.success_ema),
-            "stage_episodes": int(self.stage_episodes),
+            "throw_stage": list(self.mode_throw_stage),  # [underhand, overhand]
+            "objects_unlocked": list(self.mode_objects_unlocked),
+            "success_ema": list(self.mode_success_ema),
+            "stage_episodes": list(self.mode_stage_episodes),
             "total_episodes": int(self.total_episodes),
             "total_blowups": int(self.total_blowups),
             "rng": self.gen.get_state().cpu() if self.device.type == "cpu" else self.gen.get_state(),
         }
 
     def load_state_dict(self, d: dict) -> None:
-        self.throw_stage = float(d["throw_stage"])
-        self.objects_unlocked = int(d["objects_unlocked"])
-        self.success_ema = float(d["success_ema"])
-        self.stage_episodes = int(d["stage_episodes"])
+        both = lambda v, cast: [cast(x) for x in v] if isinstance(v, (list, tuple)) else [cast(v)] * 2  # noqa: E731
+        # checkpoints before the per-mode curricula hold one number each: both modes start from it
+        self.mode_throw_stage = both(d["throw_stage"], float)
+        self.mode_objects_unlocked = both(d["objects_unlocked"], int)
+        self.mode_success_ema = both(d["success_ema"], float)
+        self.mode_stage_episodes = both(d["stage_episodes"], int)
         self.total_episodes = int(d["total_episodes"])
         self.total_blowups = int(d.get("total_blowups", 0))
         if "rng" in d:
             self.gen.set_state(d["rng"].cpu() if isinstance(d["rng"], torch.Tensor) else torch.tensor(d["rng"], dtype=torch.uint8))
 
     def curriculum(self) -> dict:
-        return {"throw_stage": self.throw_stage, "objects_unlocked": float(self.objects_unlocked),
-                "success_ema": self.success_ema}
+        out = {"throw_stage": self.throw_stage, "objects_unlocked": float(self.objects_unlocked),
+               "success_ema": self.success_ema}
+        for i, mode in enumerate(MODE_NAMES):
+            out.update({f"throw_stage/{mode}": self.mode_throw_stage[i],
+                        f"objects_unlocked/{mode}": float(self.mode_objects_unlocked[i]),
+                        f"success_ema/{mode}": self.mode_success_ema[i]})
+        return out
 
     # ------------------------------------------------------------------------------------------
     # frames and measures
@@ -554,7 +588,7 @@ class CatchEnv:
             "waiting": was_waiting,  # worlds whose step fell in the wait before a throw (actions had no effect)
         }
         info["episode"]["length"] = self.episode_step.float()
-        self._update_curriculum(done & ~blowup, success, self.variant_object[self.variant])
+        self._update_curriculum(done & ~blowup, success, self.variant_object[self.variant], self.mode)
         self._begin_wait(done)
         if self.t % self.cfg.refresh_every == 0:
             self._refresh()
@@ -562,39 +596,51 @@ class CatchEnv:
         obs = self._observe()
         return obs, reward, done, info
 
-    def _update_curriculum(self, ended: torch.Tensor, success: torch.Tensor, obj: torch.Tensor):
-        """Running success rates of finished episodes; stages advance as thresholds are crossed.
+    def _update_curriculum(self, ended: torch.Tensor, success: torch.Tensor, obj: torch.Tensor, mode: torch.Tensor):
+        """Running success rates of finished episodes, per throw mode; stages advance as thresholds are crossed.
         Kept as device tensors between refreshes and folded into floats there (no sync per step)."""
-        unlocked = obj < self.objects_unlocked
-        self._cur_n += (ended & unlocked).sum()
-        self._cur_s += (success & unlocked).sum()
+        overhand = mode > 0.5
+        unlocked = obj < torch.where(overhand, self.mode_objects_unlocked[1], self.mode_objects_unlocked[0])
+        counted, caught = ended & unlocked, success & unlocked
+        self._cur_n += torch.stack([(counted & ~overhand).sum(), (counted & overhand).sum()])
+        self._cur_s += torch.stack([(caught & ~overhand).sum(), (caught & overhand).sum()])
 
     def _fold_curriculum(self):
-        counts = torch.stack([self._cur_n, self._cur_s])
+        counts = torch.cat([self._cur_n, self._cur_s])
         if self._curriculum_is_global():
             # torchrun: every rank's env advances on the success rate of all ranks' episodes, in lockstep
             torch.distributed.all_reduce(counts)
-        n, s = int(counts[0].item()), float(counts[1].item())  # the refresh's one host sync
+        n0, n1, s0, s1 = counts.tolist()  # the refresh's one host sync
         self._cur_n.zero_()
         self._cur_s.zero_()
-        if n == 0:
-            return
+        self.total_episodes += int(n0 + n1)
+        # one track per mode, or both modes as one track whose outcome is copied to both
+        tracks = [(0,), (1,)] if self.cfg.curriculum_per_mode else [(0, 1)]
+        for track in tracks:
+            n = int(sum((n0, n1)[i] for i in track))
+            s = float(sum((s0, s1)[i] for i in track))
+            if n:
+                new = self._advance(track[0], n, s / n)
+                for i in track:
+                    self.mode_throw_stage[i], self.mode_objects_unlocked[i], self.mode_success_ema[i], \
+                        self.mode_stage_episodes[i] = new
+
+    def _advance(self, i: int, n: int, rate: float) -> tuple[float, int, float, int]:
+        """Mode i's curriculum after n more episodes at success rate `rate`: (stage, objects, success EMA, episodes
+        at this stage). Objects are unlocked first, then the throw range widens."""
         cfg = self.cfg
-        rate = s / n
+        stage, objects, ema, episodes = (self.mode_throw_stage[i], self.mode_objects_unlocked[i],
+                                         self.mode_success_ema[i], self.mode_stage_episodes[i])
         w = 1.0 - (1.0 - cfg.curriculum_ema) ** max(1, n / 64)
-        self.success_ema = (1 - w) * self.success_ema + w * rate
-        self.stage_episodes += n
-        self.total_episodes += n
-        if self.stage_episodes < cfg.curriculum_min_episodes:
-            return
-        if cfg.object_curriculum and self.objects_unlocked < len(self.objects) and self.success_ema > cfg.object_success_threshold:
-            self.objects_unlocked += 1
-            self.stage_episodes = 0
-            self.success_ema *= 0.8
-        elif cfg.throw_curriculum and self.throw_stage < 1.0 and self.success_ema > cfg.throw_success_threshold:
-            self.throw_stage = min(1.0, self.throw_stage + cfg.throw_stage_step)
-            self.stage_episodes = 0
-            self.success_ema *= 0.8
+        ema = (1 - w) * ema + w * rate
+        episodes += n
+        if episodes < cfg.curriculum_min_episodes:
+            pass
+        elif cfg.object_curriculum and objects < len(self.objects) and ema > cfg.object_success_threshold:
+            objects, episodes, ema = objects + 1, 0, ema * 0.8
+        elif cfg.throw_curriculum and stage < 1.0 and ema > cfg.throw_success_threshold:
+            stage, episodes, ema = min(1.0, stage + cfg.throw_stage_step), 0, ema * 0.8
+        return stage, objects, ema, episodes
 
     def _curriculum_is_global(self) -> bool:
         """Under torch.distributed, a training env (curricula on, no replayed tosses) shares its episode counts with
@@ -618,10 +664,17 @@ class CatchEnv:
 
         # next toss: object (curriculum), scale, mode, latencies, throw
         if self.toss_list is None:
-            obj = torch.randint(0, self.objects_unlocked, (N,), device=dev, generator=self.gen)
+            (k_under, k_over), (s_under, s_over) = self.mode_objects_unlocked, self.mode_throw_stage
+            if k_under == k_over:
+                obj = torch.randint(0, k_under, (N,), device=dev, generator=self.gen)
+            else:  # drawn after the mode, from that mode's unlocked objects
+                obj_u = torch.rand(N, device=dev, generator=self.gen)
             scale_idx = torch.randint(0, self.num_scales, (N,), device=dev, generator=self.gen)
             mode = (torch.rand(N, device=dev, generator=self.gen) < cfg.overhand_share).float()
-            start, vel, spin, target = self._sample_tosses(N)
+            if k_under != k_over:
+                obj = (obj_u * torch.where(mode > 0.5, k_over, k_under)).long()
+            stage = s_under if s_under == s_over else torch.where(mode > 0.5, s_over, s_under)
+            start, vel, spin, target = self._sample_tosses(N, stage)
         else:
             tl = self.toss_list
             obj, scale_idx, mode = tl["object"][:N].to(dev), tl["scale_idx"][:N].to(dev), tl["mode"][:N].to(dev)
@@ -656,12 +709,13 @@ class CatchEnv:
         ph.solver.reset(ph.state_0, world_mask=wp.from_torch(mask, dtype=wp.bool), flags=0)
         newton.eval_fk(self.scene.model, ph.state_0.joint_q, ph.state_0.joint_qd, ph.state_0)
 
-    def _sample_tosses(self, n: int, candidates: int = 24):
-        """Ballistic throws through targets in the reach box, ranges widened by the throw curriculum.
-        Each world draws `candidates` flight times and keeps the first feasible one (speed and launch
-        angle in range); a world with none keeps a gentle lob straight into its target."""
+    def _sample_tosses(self, n: int, stage: float | torch.Tensor | None = None, candidates: int = 24):
+        """Ballistic throws through targets in the reach box, ranges widened by the throw curriculum stage (one
+        number, or one per world; None: self.throw_stage). Each world draws `candidates` flight times and keeps the
+        first feasible one (speed and launch angle in range); a world with none keeps a gentle lob straight into
+        its target."""
         cfg, dev, g = self.cfg, self.device, self.gen
-        s = self.throw_stage
+        s = self.throw_stage if stage is None else stage
         u = lambda *shape: torch.rand(*shape, device=dev, generator=g)  # noqa: E731
 
         def span(r, easy_frac):  # curriculum: the range opens from its easy end (a share of it) to all of it
@@ -688,6 +742,7 @@ class CatchEnv:
         horiz = (vel[..., :2] * (target - start)[:, None, :2]).sum(-1) / (target - start)[:, None, :2].norm(dim=-1).clamp_min(1e-6)
         angle = torch.rad2deg(torch.atan2(vel[..., 2], horiz))
         apex = start[:, None, 2] + vel[..., 2].clamp_min(0) ** 2 / (2 * gravity[:, None, 2].abs())
+        v_hi = v_hi.unsqueeze(-1) if torch.is_tensor(v_hi) else v_hi  # per world: against each candidate
         ok = (speed >= v_lo) & (speed <= v_hi) & (angle >= cfg.launch_angle_deg[0]) & (angle <= cfg.launch_angle_deg[1])
         ok &= apex <= cfg.max_apex
         first = torch.where(ok.any(1), ok.float().argmax(1), torch.zeros(n, dtype=torch.long, device=dev))

@@ -719,10 +719,14 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
                     writer.add_scalar(k, v, counters["env_steps"])
             if not math.isnan(row["success_rate"]):
                 last_success = row["success_rate"]
-            stage = next((row[k] for k in ("curriculum/throw_stage", "curriculum/objects_unlocked") if k in row),
-                         next((v for k, v in row.items() if k.startswith("curriculum/")), math.nan))
+            # throw stage and objects unlocked, underhand then overhand
+            stage = "/".join(f"{row[k]:.1f}" for k in ("curriculum/throw_stage/underhand",
+                                                        "curriculum/throw_stage/overhand") if k in row)
+            objects = "/".join(f"{row[k]:.0f}" for k in ("curriculum/objects_unlocked/underhand",
+                                                          "curriculum/objects_unlocked/overhand") if k in row)
             bar.set_postfix(sps=f"{row['perf/env_steps_per_s']:.0f}", succ=f"{last_success:.2f}",
-                            ret=f"{row['episode/return']:.2f}", stage=f"{stage:g}", refresh=False)
+                            ret=f"{row['episode/return']:.2f}", stage=stage or "-", objects=objects or "-",
+                            refresh=False)
             bar.update(1)
 
             if bench is not None and row["benchmark/success_rate"] > counters["best_benchmark"]:

@@ -247,6 +247,49 @@ def test_nan_world_is_reset_alone_and_counted(catch_env):
     assert (env.q[others, :6] - before[others, :6]).abs().max() < 0.2  # they carried on from where they were
 
 
+def test_each_throw_mode_advances_its_own_curriculum(catch_env, monkeypatch):
+    """Underhand episodes all caught, overhand all missed: with per-mode curricula the underhand throws widen and
+    the overhand ones stay at the easiest stage; with one shared curriculum both move together on the mixed rate."""
+    env = catch_env
+    saved = env.state_dict()
+    for field, value in (("curriculum_min_episodes", 8), ("curriculum_ema", 0.5), ("throw_success_threshold", 0.4)):
+        monkeypatch.setattr(env.cfg, field, value)
+    N = env.num_envs
+    mode = (torch.arange(N) % 2).float()  # odd worlds overhand
+    ended, obj = torch.ones(N, dtype=torch.bool), torch.zeros(N, dtype=torch.long)
+    try:
+        for per_mode in (True, False):
+            monkeypatch.setattr(env.cfg, "curriculum_per_mode", per_mode)
+            env.load_state_dict({**saved, "throw_stage": 0.0, "success_ema": 0.0, "stage_episodes": 0})
+            for _ in range(12):
+                env._update_curriculum(ended, mode == 0, obj, mode)
+                env._fold_curriculum()
+            under, over = env.mode_throw_stage
+            if per_mode:
+                assert under > 0.5 and over == 0.0, env.mode_throw_stage
+                assert env.curriculum()["throw_stage/underhand"] == under and env.throw_stage == 0.0
+                # a checkpoint keeps both stages
+                env.load_state_dict(env.state_dict())
+                assert env.mode_throw_stage == [under, over]
+                # and the next throws follow them: the easiest stage's speed cap (0.5 + 8.5 * 0.3 m/s) binds only
+                # the overhand worlds
+                env.mode_throw_stage = [1.0, 0.0]
+                speeds, modes = [], []
+                for _ in range(6):
+                    env._begin_wait(torch.ones(N, dtype=torch.bool))
+                    speeds.append(env.toss_vel.norm(dim=-1))
+                    modes.append(env.mode.clone())
+                speeds, modes = torch.cat(speeds), torch.cat(modes)
+                assert speeds[modes > 0.5].max() <= 0.5 + 8.5 * 0.3 + 1e-4
+                assert speeds[modes < 0.5].max() > 0.5 + 8.5 * 0.3
+            else:
+                assert under == over > 0.0, env.mode_throw_stage  # the mixed rate, 0.5, passed the 0.4 gate
+    finally:
+        env.load_state_dict(saved)
+        env._begin_wait(torch.ones(N, dtype=torch.bool))
+        env._refresh(force=True)
+
+
 @pytest.mark.parametrize("field,value", [("speed", (9.0, 0.5)), ("physics_dt", 0.0), ("overhand_share", 1.5),
                                          ("split", "test"), ("obs_latency_steps", (-1, 3)), ("substeps", 0)])
 def test_bad_cfg_raises_one_clear_error(field, value):
