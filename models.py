@@ -31,6 +31,7 @@ import random
 import sys
 import tempfile
 import textwrap
+import time
 import tokenize
 import types
 import typing
@@ -114,6 +115,9 @@ class ActorCriticCfg:
     normalize_obs: bool = True  # running obs normalisation; rl_games normalize_input (CleanRL lacks it: 4.5x worse)
     normalize_value: bool = True  # value head predicts normalised returns; rl_games normalize_value
     obs_clip: float = 5.0  # clip of normalised obs, in standard deviations; rl_games
+    rnn_segments: bool = False  # PPO update: cut the stored sequences at episode starts and run all segments in one
+    #                             RNN call instead of a loop over steps (the same numbers; `python models.py --bench`
+    #                             times both: the loop is launch-bound on a GPU)
 
 
 _ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh}
@@ -183,6 +187,7 @@ class RecurrentTrunk(nn.Module):
         self.concat_input = concat_input
         mlp_in = rnn_hidden + (encoder.out_dim if concat_input else 0)
         self.mlp, self.out_dim = _mlp(mlp_in, tuple(mlp_hidden), activation)
+        self.segments = False  # sequence(): one RNN call over episode segments instead of the step loop
 
     @property
     def state_size(self) -> int:
@@ -224,6 +229,8 @@ class RecurrentTrunk(nn.Module):
         T, B = episode_starts.shape
         flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs_seq.items()}  # (T*B, ...): encoder sees a batch
         x = self.encoder(flat).reshape(T, B, -1)  # (T, B, F)
+        if self.segments:
+            return self._head(self._rnn_segments(x, state0, episode_starts), x)
         state = state0
         ys = []
         for t in range(T):
@@ -231,6 +238,30 @@ class RecurrentTrunk(nn.Module):
             y, state = self._rnn_step(x[t], state)
             ys.append(y)
         return self._head(torch.stack(ys), x)  # (T, B, out_dim)
+
+    def _rnn_segments(self, x: torch.Tensor, state0: torch.Tensor, episode_starts: torch.Tensor) -> torch.Tensor:
+        """The step loop's RNN outputs (T, B, H) from one RNN call: every row is cut at its episode starts into
+        segments, each segment becomes a row of its own, left-aligned and zero-padded to T (the padding comes after
+        the segment, so it cannot change its outputs), starting from the row's state (the first segment, unless it
+        begins an episode) or from zeros. One host sync: the number of segments."""
+        T, B, F = x.shape
+        begin = episode_starts.clone()
+        begin[0] = True
+        flat_begin = begin.t().reshape(-1)  # (B*T,) in (row, step) order
+        seg = flat_begin.long().cumsum(0) - 1  # segment of every (row, step)
+        num_seg = int(seg[-1].item()) + 1
+        step = torch.arange(T, device=x.device).repeat(B)
+        pos = step - step[flat_begin][seg]  # position of (row, step) in its segment
+        x_seg = x.new_zeros(T, num_seg, F).index_put((pos, seg), x.transpose(0, 1).reshape(B * T, F))
+        first = seg.view(B, T)[:, 0]  # each row's first segment
+        kept = reset_hidden(state0, episode_starts[0])
+        state = state0.new_zeros(state0.shape[0], num_seg, state0.shape[2]).index_copy(1, first, kept)
+        if self.rnn_type == "gru":
+            y_seg, _ = self.rnn(x_seg, state.contiguous())
+        else:
+            h, c = state.split(self.rnn_layers, dim=0)
+            y_seg, _ = self.rnn(x_seg, (h.contiguous(), c.contiguous()))
+        return y_seg[pos, seg].view(B, T, -1).transpose(0, 1)
 
 
 class PolicyEval(NamedTuple):
@@ -280,6 +311,7 @@ class ActorCritic(nn.Module):
                                     cfg.rnn_concat_input, cfg.mlp_hidden, cfg.activation)
         self.critic = RecurrentTrunk(critic_encoder, cfg.rnn_type, cfg.critic_rnn_hidden, cfg.rnn_layers,
                                      cfg.rnn_layer_norm, cfg.rnn_concat_input, cfg.critic_mlp_hidden, cfg.activation)
+        self.actor.segments = self.critic.segments = cfg.rnn_segments
         self.action_mean = nn.Linear(self.actor.out_dim, self.num_actions)
         nn.init.orthogonal_(self.action_mean.weight, 0.01)  # near-zero initial means: start from the neutral pose
         nn.init.zeros_(self.action_mean.bias)
@@ -879,3 +911,59 @@ def _global_moments(count: int, mean: torch.Tensor, var: torch.Tensor):
     g_mean = all_reduce_sum_(mean * count) / n
     m2 = all_reduce_sum_(var * count + (mean - g_mean).square() * count)
     return n, g_mean, m2 / n
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# 8. `python models.py --bench`: the PPO update's network cost, step loop against segments
+
+
+def bench_sequence(device: str, batch_rows: int = 2048, seq_len: int = 16, reps: int = 10,
+                   episode_steps: float = 70.0, checkpoint: str = "checkpoints/teacher.pt") -> list[dict]:
+    """Seconds per forward + backward of ActorCritic.evaluate on one PPO minibatch (batch_rows sequences of seq_len
+    steps; train_teacher's default 8192 x 32 / 8 samples), with the RNNs run as a step loop and as segments.
+    Episodes start at random with mean length episode_steps (the first GPU run's mean episode was 70 steps). The
+    network's sizes are the checkpoint's when it exists, else the defaults with its observation sizes unknown."""
+    if os.path.isfile(checkpoint):
+        agent, _ = load_policy(checkpoint, "cpu", "teacher")
+        desc = agent.describe()
+        obs_dims, num_actions, cfg = desc["obs_dims"], desc["num_actions"], agent.cfg
+    else:
+        obs_dims, num_actions, cfg = {"policy": 128, "critic": 192}, 22, ActorCriticCfg()
+    gen = torch.Generator().manual_seed(0)
+    obs = {k: torch.randn(seq_len, batch_rows, d, generator=gen).to(device) for k, d in obs_dims.items()}
+    starts = (torch.rand(seq_len, batch_rows, generator=gen) < 1.0 / episode_steps).to(device)
+    actions = torch.randn(seq_len, batch_rows, num_actions, generator=gen).clamp(-1, 1).to(device)
+    out = []
+    for segments in (False, True):
+        torch.manual_seed(0)
+        agent = ActorCritic(obs_dims, num_actions, dataclasses.replace(cfg, rnn_segments=segments)).to(device)
+        hidden = agent.initial_hidden(batch_rows, device)
+        sync = torch.cuda.synchronize if str(device).startswith("cuda") else (lambda: None)
+
+        def once():
+            ev = agent.evaluate(obs, hidden, starts, actions)
+            (ev.log_prob.mean() + ev.value.square().mean()).backward()
+
+        once()  # warm-up (cuDNN plans, allocator)
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            once()
+        sync()
+        out.append({"rnn_segments": segments, "device": str(device), "batch_rows": batch_rows, "seq_len": seq_len,
+                    "segments_per_row": round(float(starts[1:].sum().item()) / batch_rows + 1, 3),
+                    "ms_per_minibatch": round(1000 * (time.perf_counter() - t0) / reps, 2)})
+    return out
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description="time the PPO update's network pass: step loop vs segments")
+    parser.add_argument("--bench", action="store_true")
+    parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--rows", type=int, default=2048)
+    parser.add_argument("--reps", type=int, default=10)
+    args = parser.parse_args()
+    if args.bench:
+        import json
+        for row in bench_sequence(args.device, args.rows, reps=args.reps):
+            print(json.dumps(row), flush=True)

@@ -110,10 +110,10 @@ def test_act_after_reset_equals_fresh_start_only_for_finished_worlds(tiny_env, r
     assert not torch.allclose(mean_reset[~done], mean_fresh[~done])  # the state matters, so the test can fail
 
 
-@pytest.mark.parametrize("rnn_type", ["gru", "lstm"])
-def test_evaluate_zeroes_state_at_episode_starts_inside_a_sequence(tiny_env, tmp_path, rnn_type):
+@pytest.mark.parametrize("rnn_type,segments", [("gru", False), ("lstm", False), ("gru", True), ("lstm", True)])
+def test_evaluate_zeroes_state_at_episode_starts_inside_a_sequence(tiny_env, tmp_path, rnn_type, segments):
     torch.manual_seed(1)
-    cfg = small_cfg(tmp_path, model=dataclasses.replace(SMALL_MODEL, rnn_type=rnn_type))
+    cfg = small_cfg(tmp_path, model=dataclasses.replace(SMALL_MODEL, rnn_type=rnn_type, rnn_segments=segments))
     agent, _ = tt.make_agent(cfg, tiny_env)
     buf, _, _ = collected(cfg, tiny_env, agent)
     T, B = buf["rewards"].shape
@@ -145,6 +145,34 @@ def test_evaluate_zeroes_state_at_episode_starts_inside_a_sequence(tiny_env, tmp
                             buf["actions"][c * L:(c + 1) * L])
         assert torch.allclose(ev.log_prob, buf["log_probs"][c * L:(c + 1) * L], **tight)
         assert torch.allclose(ev.value, buf["values"][c * L:(c + 1) * L], **tight)
+
+
+@pytest.mark.parametrize("rnn_type", ["gru", "lstm"])
+def test_segmented_rnn_gives_the_step_loops_values_and_gradients(rnn_type):
+    """ActorCriticCfg.rnn_segments only changes how the update's RNN pass is launched, not what it computes."""
+    T, B = 16, 64
+    dims = {"policy": 12, "critic": 20}
+    gen = torch.Generator().manual_seed(0)
+    obs = {k: torch.randn(T, B, d, generator=gen) for k, d in dims.items()}
+    starts = torch.rand(T, B, generator=gen) < 0.15
+    starts[0, :8] = True  # rows that begin with an episode start: their stored state must be dropped
+    actions = torch.randn(T, B, 5, generator=gen).clamp(-1, 1)
+    results = []
+    for segments in (False, True):
+        torch.manual_seed(0)
+        cfg = ActorCriticCfg(rnn_type=rnn_type, rnn_hidden=16, critic_rnn_hidden=16, mlp_hidden=(32,),
+                             critic_mlp_hidden=(32,), rnn_segments=segments)
+        agent = ActorCritic(dims, 5, cfg)
+        hidden = {k: torch.randn(v.shape, generator=torch.Generator().manual_seed(1))
+                  for k, v in agent.initial_hidden(B).items()}
+        ev = agent.evaluate(obs, hidden, starts, actions)
+        (ev.log_prob.mean() + ev.value.square().mean()).backward()
+        results.append((ev, [p.grad.clone() for p in agent.parameters()]))
+    (loop, loop_grads), (seg, seg_grads) = results
+    assert torch.allclose(loop.log_prob, seg.log_prob, rtol=1e-5, atol=1e-5)
+    assert torch.allclose(loop.value, seg.value, rtol=1e-5, atol=1e-5)
+    for g_loop, g_seg in zip(loop_grads, seg_grads):
+        assert torch.allclose(g_loop, g_seg, rtol=1e-4, atol=1e-6)
 
 
 # ----------------------------------------------------------------------------------------------------------------------
