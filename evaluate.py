@@ -37,6 +37,7 @@ student's image size.
 """
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import glob
 import json
@@ -82,6 +83,7 @@ class EvalArgs:
     video_worlds: int = 4  # worlds filmed
     video_episodes: int = 2  # episodes per filmed world
     video_size: tuple[int, ...] = (160, 120)  # px, width height
+    video_only: bool = False  # only film: the first video_worlds benchmark tosses, replayed (a reproducible clip)
     view: bool = False  # live viewer in the browser (viser) during the randomised evaluation
     host: str = "127.0.0.1"  # viewer address; 0.0.0.0 opens it to the network
     port: int = 8080  # viewer port
@@ -957,6 +959,23 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from env import CatchEnv
+    if args.video_only:
+        if not args.video or not bench_tosses:
+            print("error: --video-only films the benchmark tosses: pass --video FILE and keep --bench-tosses",
+                  file=sys.stderr)
+            return 2
+        film_cfg = make_env_cfg(args, "train", toss_file=bench_tosses, policy=policy)
+        if args.manifest:  # a user's own toss file for their own objects
+            film_cfg = dataclasses.replace(film_cfg, manifest=args.manifest)
+        film_env = CatchEnv(args.video_worlds, device, film_cfg)
+        try:
+            policy.check_env(film_env)
+        except CheckpointError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print("wrote " + record_video(policy, film_env, args.video, args.video_worlds, args.video_episodes,
+                                      tuple(args.video_size)))
+        return 0
     env = CatchEnv(args.num_envs, device, make_env_cfg(args, split, policy=policy))
     bench_env = None
     if bench_tosses:

@@ -54,7 +54,8 @@ class TeacherCfg:
     resume: str | None = None  # checkpoint to continue: counters, curves, optimiser, normalisers, curricula, RNG
     view: bool = False  # serve the live simulation in the browser (viewer.py, viser on 127.0.0.1:8080)
     # --- budget (both count the whole run, resumed parts included) ---
-    max_minutes: float | None = 30.0  # wall-clock budget in minutes; the paper trains its teacher in about 30 min
+    max_minutes: float | None = 30.0  # wall-clock budget of the whole run in minutes, env build and (cold) kernel
+    #                                   compile included; a resumed run counts the time already spent. Paper: ~30 min
     max_updates: int | None = None  # PPO updates; None -> no limit
     # --- rollout ---
     num_envs: int | None = None  # parallel worlds per process; None -> 8192 on CUDA (paper), 16 on CPU (smoke runs)
@@ -679,6 +680,10 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
 
     sync = torch.cuda.synchronize if cfg.device.startswith("cuda") else (lambda: None)
     budget_s = cfg.max_minutes * 60.0 if cfg.max_minutes is not None else math.inf
+    if main_rank and wall_before >= budget_s:
+        print(f"WARNING: this run has already used {wall_before / 60:.1f} min of --max-minutes {cfg.max_minutes:g} "
+              "(the budget counts the whole run, resumes included): nothing to train; raise --max-minutes",
+              file=sys.stderr)
     last_iteration_s, stopped_by, row, last_success = 0.0, "", {}, math.nan
     try:
         while True:

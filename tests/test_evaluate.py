@@ -293,3 +293,25 @@ def test_cli_is_deterministic_given_the_seed(manifest, ev_env, tmp_path):
     assert a == b
     assert a["meta"]["num_envs"] == 2 and a["meta"]["device_name"].startswith("CPU")
     assert a["episodes"] >= 2 and a["success_rate"] is not None
+
+
+def test_video_only_films_the_replayed_tosses(manifest, ev_env, tmp_path, capsys):
+    from env import BENCHMARK_TOSSES
+
+    ckpt = tmp_path / "tiny.pt"
+    tiny_checkpoint(ev_env, ckpt)
+    with open(BENCHMARK_TOSSES) as f:
+        bench = json.load(f)["tosses"]
+    toss_file = tmp_path / "tosses.json"
+    toss_file.write_text(json.dumps({"tosses": [dict(bench[i], object=name) for i, name in ((0, "my_ball"), (3, "my_box"))]}))
+    clip = tmp_path / "clip.gif"
+    argv = ["--checkpoint", str(ckpt), "--manifest", manifest, "--bench-tosses", str(toss_file), "--device", "cpu",
+            "--video-only", "--video-worlds", "2", "--video-episodes", "1", "--video-size", "64", "48"]
+    assert ev.main(argv) == 2  # no --video: nothing to film into
+    assert "--video FILE" in capsys.readouterr().err
+    assert ev.main(argv + ["--video", str(clip), "--out", str(tmp_path / "res")]) == 0
+    from PIL import Image
+
+    with Image.open(clip) as im:
+        assert im.size == (64, 48) and getattr(im, "n_frames", 1) >= 5
+    assert not (tmp_path / "res").exists()  # nothing was evaluated
