@@ -549,12 +549,15 @@ def plot_learning_curves(rows: list[dict], path: str) -> None:
             ax.plot(x[ok], bench[ok], "o-", ms=3, label="benchmark (25 tosses)")
         ax.set_ylim(-0.02, 1.02)
         ax.set_ylabel("success rate")
-        ax.legend(loc="lower right", fontsize=8)
         row_axes[1].plot(x, col("episode/return"), lw=1)
         row_axes[1].set_ylabel("episode return")
+        resumes = x[(col("perf/process_start") == 1) & (col("update") > 1)]
         for a in row_axes:
             a.set_xlabel(xlabel)
             a.grid(alpha=0.3)
+            for i, xr in enumerate(resumes):  # every world restarted its episode: the first rows after are skewed
+                a.axvline(xr, color="grey", ls="--", lw=0.8, label="resumed" if i == 0 and a is ax else None)
+        ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     tmp = path + ".tmp.png"
     fig.savefig(tmp, dpi=110)
@@ -660,6 +663,7 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
             seed_everything(cfg.seed + rank + 7919 * counters["update"])
         shuffle_rng.set_state(resume["rng"]["shuffle"].cpu())
     wall_before = counters["wall_s"]  # budget counts the resumed run's time too
+    first_update = counters["update"] + 1
     viewer = attach_viewer(env, agent, cfg) if cfg.view and main_rank else None
 
     if main_rank:  # rank 0 alone logs and checkpoints
@@ -714,7 +718,9 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
             t3 = time.time()
             counters["wall_s"] = wall_before + t3 - start
             perf = {"perf/env_steps_per_s": cfg.horizon * env.num_envs * world / (t2 - t0), "perf/collect_s": t1 - t0,
-                    "perf/learn_s": t2 - t1, "perf/bench_s": t3 - t2}
+                    "perf/learn_s": t2 - t1, "perf/bench_s": t3 - t2,
+                    # 1 on a process's first update: the curve marks resumes (every world restarts its episode there)
+                    "perf/process_start": float(counters["update"] == first_update)}
             row = log_row(counters, rollout_stats, update_stats, optimizer, bench, perf)
             if not main_rank:  # the others only train
                 continue
