@@ -32,6 +32,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -55,7 +56,8 @@ class CatchEnvCfg:
     """Every field: unit, and the paper (source paper) or another source where there is one."""
 
     # --- objects
-    manifest: str = scene.OBJECT_MANIFEST  # path; a user's manifest in the same format works the same way
+    manifest: str = "assets/objects/manifest.json"  # path (relative: to the working directory, else to the
+    #                                                 repository); a user's manifest in the same format works the same
     split: str = "train"  # "train" (12 objects) or "novel" (18), paper: 12 training / 18 novel objects
     object_scales: tuple[float, ...] = (0.8, 0.9, 1.0, 1.15, 1.3, 1.5, 1.65)  # unitless bins; paper sees the hand's limit above 1.5x
     object_mass_range: tuple[float, ...] = (0.8, 1.2)  # x the manifest mass (scaled with size^3), domain randomisation
@@ -462,7 +464,12 @@ class CatchEnv:
         self.total_episodes = int(d["total_episodes"])
         self.total_blowups = int(d.get("total_blowups", 0))
         if "rng" in d:
-            self.gen.set_state(d["rng"].cpu() if isinstance(d["rng"], torch.Tensor) else torch.tensor(d["rng"], dtype=torch.uint8))
+            state = d["rng"].cpu() if isinstance(d["rng"], torch.Tensor) else torch.tensor(d["rng"], dtype=torch.uint8)
+            try:
+                self.gen.set_state(state)
+            except RuntimeError:  # saved on another kind of device (a CUDA generator's state does not fit a CPU one)
+                print("note: the saved toss RNG belongs to another device type; tosses continue from this env's seed",
+                      file=sys.stderr)
 
     def curriculum(self) -> dict:
         out = {"throw_stage": self.throw_stage, "objects_unlocked": float(self.objects_unlocked),

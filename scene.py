@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
@@ -379,10 +380,27 @@ class Physics:
             self._simulate()
 
 
+def resolve_manifest(path: str) -> str:
+    """A manifest path as given if it exists; a relative one may also be relative to the repository. A path a run
+    saved in another checkout of this repository (".../assets/objects/manifest.json", missing here) means this
+    checkout's manifest, so checkpoints trained elsewhere resume and distil here. Otherwise the path unchanged (the
+    loader then names it in its error)."""
+    if os.path.exists(path):
+        return path
+    if not os.path.isabs(path) and os.path.exists(os.path.join(ROOT, path)):
+        return os.path.join(ROOT, path)
+    if os.path.normpath(path).endswith(os.path.join("assets", "objects", "manifest.json")):
+        print(f"note: manifest {path} (saved by a run in another checkout) is not here: using {OBJECT_MANIFEST}",
+              file=sys.stderr)
+        return OBJECT_MANIFEST
+    return path
+
+
 def load_objects(manifest: str = OBJECT_MANIFEST, split: str | None = None) -> tuple[list[dict], str]:
     """Objects of a manifest (optionally one split), validated; returns (objects, manifest dir)."""
     from assets.make_objects import load_manifest
 
+    manifest = resolve_manifest(manifest)
     data = load_manifest(manifest)
     objs = [o for o in data["objects"] if split is None or o["split"] == split]
     if not objs:

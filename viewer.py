@@ -174,7 +174,9 @@ class Recorder:
         self.worlds = list(worlds)
         self.max_frames = max_frames
         cfg = env.cfg
-        manifest = os.path.abspath(cfg.manifest)
+        import scene as scene_mod
+
+        manifest = os.path.abspath(scene_mod.resolve_manifest(cfg.manifest))
         if manifest.startswith(ROOT + os.sep):
             manifest = os.path.relpath(manifest, ROOT)  # the recording still replays in another checkout
         self.meta = {"manifest": manifest, "split": cfg.split, "scales": list(cfg.object_scales),

@@ -32,7 +32,7 @@ pack() {  # every small result so far in one file, refreshed at each stage
     cp runs/teacher/progress.csv runs/teacher/learning_curve.png runs/teacher/config.json "$JOB/" 2>/dev/null
     cp runs/student/progress.csv "$JOB/student_progress.csv" 2>/dev/null
     (cd "$JOB" && tar czf results.tar.gz --ignore-failed-read log.txt update_bench.jsonl env_bench.jsonl progress.csv \
-        learning_curve.png config.json student_progress.csv -C "$REPO" results 2>/dev/null)
+        learning_curve.png config.json student_progress.csv -C "$REPO" results 2>/dev/null)  # results/ holds the .md copies too
 }
 run() { "$@" 2>&1 | grep -v --line-buffered -e '^To disable the print warning' -e '^Module ' >> "$JOB/log.txt"; }
 faster() {  # faster FILE KEY: 1 when the last JSON line of FILE beats the one before it on KEY by more than 5%
@@ -44,6 +44,9 @@ print(int(len(rows) >= 2 and rows[-1][k] < 0.95 * rows[-2][k]))
 EOF
 }
 
+if [ -n "${WARP_CACHE_TAR:-}" ] && [ -f "$WARP_CACHE_TAR" ]; then  # a kernel cache from an earlier session (same warp,
+    mkdir -p "$HOME/.cache" && xz -d < "$WARP_CACHE_TAR" | tar x -C "$HOME/.cache"  # same sm_90): skips the cold compile
+fi
 log "start"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >> "$JOB/log.txt" 2>&1
 python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton", newton.__version__, "torch", torch.__version__)' >> "$JOB/log.txt" 2>&1
 
@@ -76,9 +79,11 @@ cp checkpoints/teacher.pt "$JOB/" 2>/dev/null; cp runs/teacher/checkpoint.pt "$J
 log "teacher evaluation: training objects"
 run timeout 240 python3 evaluate.py --checkpoint checkpoints/teacher.pt --out results/teacher_train \
     --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" --video results/teacher_train/catches.gif
+cp results/teacher_train/results.md results/teacher_train.md 2>/dev/null  # the report the README links
 log "teacher evaluation: novel objects"
 run timeout 240 python3 evaluate.py --checkpoint checkpoints/teacher.pt --novel --out results/teacher_novel \
     --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+cp results/teacher_novel/results.md results/teacher_novel.md 2>/dev/null
 
 if [ "$STUDENT_MIN" != 0 ]; then
     log "student distillation: $STUDENT_WORLDS worlds, $STUDENT_MIN min"
@@ -88,6 +93,7 @@ if [ "$STUDENT_MIN" != 0 ]; then
     log "student evaluation: training objects"
     run timeout 240 python3 evaluate.py --policy student --checkpoint runs/student/checkpoint.pt \
         --out results/student_train --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+    cp results/student_train/results.md results/student_train.md 2>/dev/null
 fi
 
 log "solver settings under the trained teacher: default, then 10 iterations / 8 line-search iterations"
@@ -95,4 +101,7 @@ for set in "" "solver_iterations=10 ls_iterations=8"; do
     timeout 200 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
         --set $set 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
 done
+# the kernel cache, for the next session (WARP_CACHE_TAR): the first process of this one spent ~4 min compiling
+tar -C "$HOME/.cache" -cf - warp 2>/dev/null | xz -T0 -3 > "$JOB/warp_cache.tar.xz" && \
+    split -b 15m -d "$JOB/warp_cache.tar.xz" "$JOB/warp_cache.part." && ls -l "$JOB"/warp_cache.* >> "$JOB/log.txt"
 log "done"

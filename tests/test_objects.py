@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -330,3 +331,18 @@ def test_load_manifest_rejects_non_manifest(tmp_path):
         load_manifest(tmp_path)
     with pytest.raises(ValueError):
         load_manifest(tmp_path / "missing.json")
+
+
+def test_a_run_saved_in_another_checkout_finds_this_manifest(tmp_path, monkeypatch, capsys):
+    """Checkpoints store CatchEnvCfg.manifest; one trained on another machine (an absolute path into its checkout)
+    or run from another folder (the relative default) must still load this repository's objects."""
+    import scene
+
+    monkeypatch.chdir(tmp_path)  # the relative default is not under the working directory here
+    objs, base = scene.load_objects("assets/objects/manifest.json", "train")
+    assert len(objs) == 12 and os.path.samefile(base, OBJ_DIR)
+    objs, base = scene.load_objects("/elsewhere/checkout/assets/objects/manifest.json", "train")
+    assert len(objs) == 12 and os.path.samefile(base, OBJ_DIR)
+    assert "another checkout" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="manifest not found"):
+        scene.load_objects(str(tmp_path / "mine" / "manifest.json"))  # a user's missing manifest stays an error
