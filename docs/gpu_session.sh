@@ -17,12 +17,16 @@ BENCH_WORLDS=${BENCH_WORLDS:-8192}
 BENCH_STEPS=${BENCH_STEPS:-60}
 TEACHER_MIN=${TEACHER_MIN:-16}  # the run's whole wall clock, env build included
 TEACHER_EXTRA=${TEACHER_EXTRA:-}  # more train_teacher.py flags
+TEACHER_RESUME=${TEACHER_RESUME:-}  # a run folder to continue (checkpoint.pt, progress.csv, config.json), e.g.
+#                                    runs/teacher_h200 (carried: runs/ is git-ignored); TEACHER_MIN is then added
+#                                    to the wall clock it has already used
 STUDENT_MIN=${STUDENT_MIN:-0}  # 0: no student this session
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
 mkdir -p "$JOB"
 export PYTHONUNBUFFERED=1
+ORIG=$PWD
 if [ -n "${COPY_TO:-}" ]; then  # run from a private copy, so that a re-synced working tree cannot change later stages
     rm -rf "$COPY_TO" && mkdir -p "$COPY_TO" && tar c --exclude=./.gpu --exclude=./runs . | tar x -C "$COPY_TO" && cd "$COPY_TO"
 fi
@@ -62,9 +66,16 @@ done
 if [ "$(faster "$JOB/env_bench.jsonl" ms_per_step)" = 1 ]; then TEACHER_EXTRA="$TEACHER_EXTRA --env.capture-refresh"; fi
 echo "teacher flags chosen by measurement:$TEACHER_EXTRA" | tee -a "$JOB/log.txt"
 
-log "teacher training: $WORLDS worlds, $TEACHER_MIN min"
-run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --name teacher --num-envs "$WORLDS" \
-    --max-minutes "$TEACHER_MIN" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
+log "teacher training: $WORLDS worlds, $TEACHER_MIN min${TEACHER_RESUME:+, resuming $TEACHER_RESUME}"
+if [ -n "$TEACHER_RESUME" ]; then
+    mkdir -p runs/teacher && cp "$ORIG/$TEACHER_RESUME"/{checkpoint.pt,progress.csv,config.json} runs/teacher/
+    used_min=$(python3 -c "import csv; print(float(list(csv.DictReader(open('runs/teacher/progress.csv')))[-1]['wall_s']) / 60)")
+    run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --resume runs/teacher/checkpoint.pt \
+        --max-minutes "$(python3 -c "print($used_min + $TEACHER_MIN)")" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
+else
+    run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --name teacher --num-envs "$WORLDS" \
+        --max-minutes "$TEACHER_MIN" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
+fi
 # the committed teacher: the latest checkpoint without optimiser and RNG state (what evaluation and the student need)
 python3 - <<'EOF' >> "$JOB/log.txt" 2>&1
 from models import load_checkpoint, save_checkpoint
