@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One GPU session, every stage in order with its time cap: what produced the GPU numbers in docs/benchmarks.md and
 # results/. Run from the repository root on a GPU machine with the requirements installed:
-#     bash docs/gpu_session.sh            # ~26 min on one H100/H200 (the first stage pays the ~4 min cold compile)
+#     bash docs/gpu_session.sh            # ~27 min on one H100/H200 (the first stage pays the ~4 min cold compile)
 # Everything lands in $JOB (default /tmp/job): log.txt, update_bench.jsonl, env_bench.jsonl, the teacher (and
 # student) run folders, evaluation results, and results.tar.gz holding all the small files.
 # Stages: (1) the PPO update's RNN pass, step loop vs segments -> pick the faster; (2) the environment under the
@@ -15,7 +15,7 @@ JOB=${JOB:-/tmp/job}
 WORLDS=${WORLDS:-8192}
 BENCH_WORLDS=${BENCH_WORLDS:-8192}
 BENCH_STEPS=${BENCH_STEPS:-60}
-TEACHER_MIN=${TEACHER_MIN:-16}  # the run's whole wall clock, env build included
+TEACHER_MIN=${TEACHER_MIN:-14}  # the run's whole wall clock, env build included (30 device min in all)
 TEACHER_EXTRA=${TEACHER_EXTRA:-}  # more train_teacher.py flags
 TEACHER_RESUME=${TEACHER_RESUME:-}  # a run folder to continue (checkpoint.pt, progress.csv, config.json), e.g.
 #                                    runs/teacher_h200 (carried: runs/ is git-ignored); TEACHER_MIN is then added
