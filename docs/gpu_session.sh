@@ -6,16 +6,18 @@
 # student) run folders, evaluation results, and results.tar.gz holding all the small files.
 # Stages: (1) the PPO update's RNN pass, step loop vs segments -> pick the faster; (2) the environment under the
 # committed teacher (in-hand contact load), eager vs captured refresh -> pick the faster; (3) teacher training;
-# (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) solver-setting benchmark.
+# (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) solver-setting benchmark;
+# (7) random-action benchmark at 1024, 4096 and 8192 worlds; (8) the kernel cache packed for the next session.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
-#     WORLDS=16 BENCH_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 EVAL_EPISODES=2 \
-#         bash docs/gpu_session.sh
+#     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
+#         EVAL_EPISODES=2 bash docs/gpu_session.sh
 set -u
 JOB=${JOB:-/tmp/job}
 WORLDS=${WORLDS:-8192}
 BENCH_WORLDS=${BENCH_WORLDS:-8192}
 BENCH_STEPS=${BENCH_STEPS:-60}
-TEACHER_MIN=${TEACHER_MIN:-14}  # the run's whole wall clock, env build included (30 device min in all)
+PLAIN_WORLDS=${PLAIN_WORLDS:-"1024 4096 8192"}  # the random-action benchmark's sizes
+TEACHER_MIN=${TEACHER_MIN:-13}  # the run's whole wall clock, env build included (30 device min in all)
 TEACHER_EXTRA=${TEACHER_EXTRA:-}  # more train_teacher.py flags
 TEACHER_RESUME=${TEACHER_RESUME:-}  # a run folder to continue (checkpoint.pt, progress.csv, config.json), e.g.
 #                                    runs/teacher_h200 (carried: runs/ is git-ignored); TEACHER_MIN is then added
@@ -112,6 +114,9 @@ for set in "" "solver_iterations=10 ls_iterations=8"; do
     timeout 200 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
         --set $set 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
 done
+log "env benchmark with random actions (issue 3's three sizes on one card)"
+timeout 300 python3 env.py --bench --worlds $PLAIN_WORLDS --steps "$BENCH_STEPS" 2>>"$JOB/log.txt" | grep '^{' \
+    | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
 # the kernel cache, for the next session (WARP_CACHE_TAR): the first process of this one spent ~4 min compiling
 tar -C "$HOME/.cache" -cf - warp 2>/dev/null | xz -T0 -3 > "$JOB/warp_cache.tar.xz" && \
     split -b 15m -d "$JOB/warp_cache.tar.xz" "$JOB/warp_cache.part." && ls -l "$JOB"/warp_cache.* >> "$JOB/log.txt"
