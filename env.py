@@ -774,7 +774,7 @@ class CatchEnv:
         u = lambda *shape: torch.rand(*shape, device=dev, generator=g)  # noqa: E731
         w = waiting
         sel = torch.where(w, self.variant_request, torch.full_like(self.variant_request, -1))
-        model, solver = self.scene.model, self.physics.solver
+        model = self.scene.model
         flags = model.select_body_variants(wp.from_torch(sel, dtype=wp.int32), bodies=self.object_body_index)
         self.variant = torch.where(w, self.variant_request.long(), self.variant)
         # object mass and friction, robot masses, PD gains, gravity
@@ -1007,7 +1007,7 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
         torch.cuda.reset_peak_memory_stats()
     t0 = time.perf_counter()
     env = CatchEnv(num_envs, device, cfg)
-    env.reset()
+    obs = env.reset()
     build_s = time.perf_counter() - t0
     gen = torch.Generator(device=env.device).manual_seed(0)
     if policy_path:
@@ -1017,7 +1017,7 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     else:
         policy = lambda obs, env, starts: torch.rand(num_envs, env.num_actions, device=env.device,  # noqa: E731
                                                      generator=gen) * 2 - 1
-    obs, starts = env.reset(), torch.ones(num_envs, dtype=torch.bool, device=env.device)
+    starts = torch.ones(num_envs, dtype=torch.bool, device=env.device)
     # warm-up: with a policy, long enough for the first throws to arrive and be caught
     warmup = 20 if not policy_path else env.max_episode_steps // 2
     for _ in range(warmup):
@@ -1115,22 +1115,24 @@ def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 21, device
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="With --bench, any other flag sets a CatchEnvCfg field, as models."
+                                     "config_from_args spells it: --solver-iterations 10, --capture-refresh, "
+                                     "--speed 0.5 4")
     parser.add_argument("--bench", action="store_true")
     parser.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 8192])
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--depth", type=int, nargs="*", default=[],
                         help="with --bench: also time the env with the depth camera on, at these square resolutions (px)")
     parser.add_argument("--skip-plain", action="store_true", help="with --depth: time only the depth-camera runs")
-    parser.add_argument("--capture-refresh", action="store_true", help="CatchEnvCfg.capture_refresh on")
     parser.add_argument("--policy", metavar="CKPT", help="with --bench: a teacher checkpoint acts instead of random "
                         "actions (realistic in-hand contact load; inference included)")
-    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                        help="with --bench: override CatchEnvCfg fields, e.g. solver_iterations=10 substeps=6")
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--make-benchmark-tosses", action="store_true")
     parser.add_argument("--depth-strip", metavar="PNG", help="write a strip of the student's depth images to PNG")
-    args = parser.parse_args()
+    args, env_flags = parser.parse_known_args()
+    from models import config_from_args  # the training scripts' --env.<field> flags, without the prefix here
+    base = config_from_args(CatchEnvCfg, env_flags, description="CatchEnvCfg fields (env.py --bench)")
     if args.make_benchmark_tosses:
         make_benchmark_tosses()
         print("wrote", BENCHMARK_TOSSES)
@@ -1138,22 +1140,17 @@ def main():
         depth_strip(args.depth_strip, device=args.device)
         print("wrote", args.depth_strip)
     if args.bench:
-        extra = {"capture_refresh": True} if args.capture_refresh else {}
-        fields = {f.name: f for f in dataclasses.fields(CatchEnvCfg)}
-        for item in args.set:
-            name, _, value = item.partition("=")
-            if name not in fields or not value:
-                parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of CatchEnvCfg's fields")
-            default = getattr(CatchEnvCfg(), name)
-            extra[name] = (value.lower() in ("1", "true", "yes")) if isinstance(default, bool) else type(default)(value)
-        extra_out = {**extra, "policy": args.policy} if args.policy else extra
+        defaults = CatchEnvCfg()
+        changed = {f.name: getattr(base, f.name) for f in dataclasses.fields(base)
+                   if getattr(base, f.name) != getattr(defaults, f.name)}  # labels the output lines
+        extra_out = {**changed, "policy": args.policy} if args.policy else changed
         for n in [] if args.skip_plain else args.worlds:
-            result = benchmark(n, args.device, args.steps, CatchEnvCfg(**extra), policy_path=args.policy)
+            result = benchmark(n, args.device, args.steps, base, policy_path=args.policy)
             print(json.dumps({**extra_out, **result}), flush=True)
         for px in args.depth:
             for n in args.worlds:
-                result = benchmark(n, args.device, args.steps, CatchEnvCfg(depth=True, depth_width=px, depth_height=px, **extra),
-                                   policy_path=args.policy)
+                cfg = dataclasses.replace(base, depth=True, depth_width=px, depth_height=px)
+                result = benchmark(n, args.device, args.steps, cfg, policy_path=args.policy)
                 print(json.dumps({"depth_px": px, **extra_out, **result}), flush=True)
 
 

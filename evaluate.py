@@ -959,6 +959,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from env import CatchEnv
+    env = bench_env = None
     if args.video_only:
         if not args.video or not bench_tosses:
             print("error: --video-only films the benchmark tosses: pass --video FILE and keep --bench-tosses",
@@ -967,22 +968,14 @@ def main(argv: list[str] | None = None) -> int:
         film_cfg = make_env_cfg(args, "train", toss_file=bench_tosses, policy=policy)
         if args.manifest:  # a user's own toss file for their own objects
             film_cfg = dataclasses.replace(film_cfg, manifest=args.manifest)
-        film_env = CatchEnv(args.video_worlds, device, film_cfg)
-        try:
-            policy.check_env(film_env)
-        except CheckpointError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        print("wrote " + record_video(policy, film_env, args.video, args.video_worlds, args.video_episodes,
-                                      tuple(args.video_size)))
-        return 0
-    env = CatchEnv(args.num_envs, device, make_env_cfg(args, split, policy=policy))
-    bench_env = None
-    if bench_tosses:
-        with open(bench_tosses) as f:
-            count = len(json.load(f)["tosses"])
-        # the benchmark tosses are the training objects': they run on them whatever --novel / --manifest say
-        bench_env = CatchEnv(count, device, make_env_cfg(args, "train", toss_file=bench_tosses, policy=policy))
+        env = CatchEnv(args.video_worlds, device, film_cfg)
+    else:
+        env = CatchEnv(args.num_envs, device, make_env_cfg(args, split, policy=policy))
+        if bench_tosses:
+            with open(bench_tosses) as f:
+                count = len(json.load(f)["tosses"])
+            # the benchmark tosses are the training objects': they run on them whatever --novel / --manifest say
+            bench_env = CatchEnv(count, device, make_env_cfg(args, "train", toss_file=bench_tosses, policy=policy))
     try:
         for e in (env, bench_env):
             if e is not None:
@@ -990,6 +983,10 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.video_only:
+        print("wrote " + record_video(policy, env, args.video, args.video_worlds, args.video_episodes,
+                                      tuple(args.video_size)))
+        return 0
     live = None
     if args.view or args.record:
         import viewer

@@ -110,9 +110,9 @@ if [ "$STUDENT_MIN" != 0 ]; then
 fi
 
 log "solver settings under the trained teacher: default, then 10 iterations / 8 line-search iterations"
-for set in "" "solver_iterations=10 ls_iterations=8"; do
+for set in "" "--solver-iterations 10 --ls-iterations 8"; do
     timeout 200 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
-        --set $set 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+        $set 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
 done
 log "env benchmark with random actions (issue 3's three sizes on one card)"
 timeout 300 python3 env.py --bench --worlds $PLAIN_WORLDS --steps "$BENCH_STEPS" 2>>"$JOB/log.txt" | grep '^{' \
