@@ -95,8 +95,9 @@ class CatchEnvCfg:
     episode_s: float = 2.6  # s from launch to the end: the longest flights (~1.3 s) plus the hold
     hold_s: float = 0.5  # s the object must stay in the hand at the end for a success
     refresh_every: int = 8  # control steps between object refreshes (see module docstring)
-    capture_refresh: bool = False  # replay the refresh's solver notification from a captured graph (Newton allows
-    #                                capturing it); off until a GPU run shows it faster (docs/benchmarks.md)
+    capture_refresh: bool = True  # replay the refresh's solver notification from a graph captured at the first refresh
+    #                               (Newton allows capturing it): 219,195 -> 259,314 env-steps/s at 8192 worlds, H200
+    #                               (docs/benchmarks.md); --no-capture-refresh for the eager notification
     obs_latency_steps: tuple[int, ...] = (7, 10)  # control steps (20 ms each) the observations lag, inclusive
     action_latency_steps: tuple[int, ...] = (0, 1)  # control steps the actions lag: 140-220 ms in all, ~190 ms mean
     # --- noise (std devs of Gaussian observation noise)

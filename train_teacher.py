@@ -539,25 +539,27 @@ def plot_learning_curves(rows: list[dict], path: str) -> None:
 
     col = lambda k: np.array([float(r.get(k) or math.nan) for r in rows], dtype=float)  # CSV strings or numbers
     steps, minutes = col("env_steps") / 1e6, col("wall_s") / 60.0
+    restart = np.flatnonzero((col("perf/process_start") == 1) & (col("update") > 1))
+    gap = lambda v: np.insert(v, restart, math.nan)  # no line across a resume (its env build, episodes restarted)
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharey="col")
     for row_axes, x, xlabel in ((axes[0], steps, "env steps (M)"), (axes[1], minutes, "wall time (min)")):
         ax = row_axes[0]
-        ax.plot(x, col("success_rate"), lw=1, label="training episodes")
+        ax.plot(gap(x), gap(col("success_rate")), lw=1, label="training episodes")
         bench = col("benchmark/success_rate")
         ok = np.isfinite(bench)
         if ok.any():
             ax.plot(x[ok], bench[ok], "o-", ms=3, label="benchmark (25 tosses)")
         ax.set_ylim(-0.02, 1.02)
         ax.set_ylabel("success rate")
-        row_axes[1].plot(x, col("episode/return"), lw=1)
+        row_axes[1].plot(gap(x), gap(col("episode/return")), lw=1)
         row_axes[1].set_ylabel("episode return")
-        resumes = x[(col("perf/process_start") == 1) & (col("update") > 1)]
+        resumes = x[restart]
         for a in row_axes:
             a.set_xlabel(xlabel)
             a.grid(alpha=0.3)
             for i, xr in enumerate(resumes):  # every world restarted its episode: the first rows after are skewed
                 a.axvline(xr, color="grey", ls="--", lw=0.8, label="resumed" if i == 0 and a is ax else None)
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     tmp = path + ".tmp.png"
     fig.savefig(tmp, dpi=110)

@@ -6,8 +6,8 @@
 # student) run folders, evaluation results, and results.tar.gz holding all the small files.
 # Stages: (1) the PPO update's RNN pass, step loop vs segments -> pick the faster; (2) the environment under the
 # committed teacher (in-hand contact load), eager vs captured refresh -> pick the faster; (3) teacher training;
-# (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) solver-setting benchmark;
-# (7) random-action benchmark at 1024, 4096 and 8192 worlds; (8) the kernel cache packed for the next session.
+# (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) the kernel cache packed for the next
+# session; (7) solver-setting benchmark; (8) random-action benchmark at 1024, 4096 and 8192 worlds, and the eager refresh.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
@@ -26,6 +26,8 @@ STUDENT_MIN=${STUDENT_MIN:-0}  # 0: no student this session
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
+CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
+SOLVER_BENCH=${SOLVER_BENCH:-1}  # 0: skip stage 6
 mkdir -p "$JOB"
 export PYTHONUNBUFFERED=1
 ORIG=$PWD
@@ -50,6 +52,7 @@ print(int(len(rows) >= 2 and rows[-1][k] < 0.95 * rows[-2][k]))
 EOF
 }
 
+# WARP_CACHE_TAR: an absolute path (the private copy leaves .gpu/ out), e.g. $PWD/.gpu/warp_cache.part.00 carried in
 if [ -n "${WARP_CACHE_TAR:-}" ] && [ -f "$WARP_CACHE_TAR" ]; then  # a kernel cache from an earlier session (same warp,
     mkdir -p "$HOME/.cache" && xz -d < "$WARP_CACHE_TAR" | tar x -C "$HOME/.cache"  # same sm_90): skips the cold compile
 fi
@@ -58,14 +61,21 @@ python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton"
 
 log "PPO update network pass: step loop vs segments"
 timeout 120 python3 models.py --bench --rows "${UPDATE_ROWS:-2048}" 2>>"$JOB/log.txt" | tee -a "$JOB/log.txt" > "$JOB/update_bench.jsonl"
-if [ "$(faster "$JOB/update_bench.jsonl" ms_per_minibatch)" = 1 ]; then TEACHER_EXTRA="$TEACHER_EXTRA --model.rnn-segments"; fi
+# explicit flags either way: a resumed run's saved config would otherwise keep its old setting
+if [ "$(faster "$JOB/update_bench.jsonl" ms_per_minibatch)" = 1 ]; then TEACHER_EXTRA="$TEACHER_EXTRA --model.rnn-segments"
+else TEACHER_EXTRA="$TEACHER_EXTRA --model.no-rnn-segments"; fi
 
-log "env benchmark under the committed teacher: worlds $BENCH_WORLDS, eager then captured refresh"
-for extra in "" "--capture-refresh"; do
-    timeout 420 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt $extra \
-        2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
-done
-if [ "$(faster "$JOB/env_bench.jsonl" ms_per_step)" = 1 ]; then TEACHER_EXTRA="$TEACHER_EXTRA --env.capture-refresh"; fi
+if [ "$CAPTURE_BENCH" = 1 ]; then
+    log "env benchmark under the committed teacher: worlds $BENCH_WORLDS, eager then captured refresh"
+    for extra in "--no-capture-refresh" "--capture-refresh"; do
+        timeout 420 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
+            $extra 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+    done
+    if [ "$(faster "$JOB/env_bench.jsonl" ms_per_step)" = 1 ]; then TEACHER_EXTRA="$TEACHER_EXTRA --env.capture-refresh"
+    else TEACHER_EXTRA="$TEACHER_EXTRA --env.no-capture-refresh"; fi
+else
+    TEACHER_EXTRA="$TEACHER_EXTRA --env.capture-refresh"  # the default since the H200 measurement (docs/benchmarks.md)
+fi
 echo "teacher flags chosen by measurement:$TEACHER_EXTRA" | tee -a "$JOB/log.txt"
 
 log "teacher training: $WORLDS worlds, $TEACHER_MIN min${TEACHER_RESUME:+, resuming $TEACHER_RESUME}"
@@ -109,15 +119,21 @@ if [ "$STUDENT_MIN" != 0 ]; then
     cp results/student_train/results.md results/student_train.md 2>/dev/null
 fi
 
-log "solver settings under the trained teacher: default, then 10 iterations / 8 line-search iterations"
-for set in "" "--solver-iterations 10 --ls-iterations 8"; do
-    timeout 200 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
-        $set 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
-done
-log "env benchmark with random actions (issue 3's three sizes on one card)"
-timeout 300 python3 env.py --bench --worlds $PLAIN_WORLDS --steps "$BENCH_STEPS" 2>>"$JOB/log.txt" | grep '^{' \
-    | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
-# the kernel cache, for the next session (WARP_CACHE_TAR): the first process of this one spent ~4 min compiling
+# the kernel cache, for the next session (WARP_CACHE_TAR): the first process of this one spent ~4 min compiling.
+# Packed before the benchmarks, so that a session whose device time runs out still keeps it.
 tar -C "$HOME/.cache" -cf - warp 2>/dev/null | xz -T0 -3 > "$JOB/warp_cache.tar.xz" && \
     split -b 15m -d "$JOB/warp_cache.tar.xz" "$JOB/warp_cache.part." && ls -l "$JOB"/warp_cache.* >> "$JOB/log.txt"
+
+if [ "$SOLVER_BENCH" = 1 ]; then
+    log "solver settings under the trained teacher: default, then 10 iterations / 8 line-search iterations"
+    for set in "" "--solver-iterations 10 --ls-iterations 8"; do
+        timeout 200 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
+            $set 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+    done
+fi
+log "env benchmark with random actions (issue 3's three sizes on one card), then the largest with the eager refresh"
+timeout 300 python3 env.py --bench --worlds $PLAIN_WORLDS --steps "$BENCH_STEPS" 2>>"$JOB/log.txt" | grep '^{' \
+    | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+timeout 200 python3 env.py --bench --worlds "${PLAIN_WORLDS##* }" --steps "$BENCH_STEPS" --no-capture-refresh 2>>"$JOB/log.txt" \
+    | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
 log "done"

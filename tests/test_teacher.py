@@ -193,12 +193,17 @@ def test_short_training_raises_the_return_on_an_easy_task(tmp_path):
     """About 30k env steps of PPO with the default network on 64 worlds of dropped balls: the mean episode return of
     the last 8 updates clearly beats the first 8 updates' (measured: seed 1 80.2 -> 103.1, success 6.6% -> 22.5%;
     seed 2 72.0 -> 88.5; seed 0 with 32 worlds 76.1 -> 101.4). A fixed lr: the KL of so small a batch is mostly
-    sampling noise, which would drive the adaptive schedule to its floor."""
+    sampling noise, which would drive the adaptive schedule to its floor. The update's RNN pass is the step loop, with
+    which these numbers were measured: the default segment pass computes the same values and gradients
+    (test_segmented_rnn_gives_the_step_loops_values_and_gradients; after one whole update of this task the parameters
+    agree within 3e-7), but its float rounding sends one seed's 30 updates elsewhere (seeds 1, 2, 3 with segments:
+    84.3 -> 90.4, 71.1 -> 86.6, 79.0 -> 85.6; with the loop: 80.2 -> 103.1, 72.0 -> 88.5, 74.4 -> 86.6), so a
+    threshold tuned on one path would test chaos."""
     from env import CatchEnv, CatchEnvCfg
     env = CatchEnv(64, device="cpu", cfg=CatchEnvCfg(seed=1, **DROP_TASK_OVERRIDES))
     cfg = tt.TeacherCfg(name="learn", log_dir=str(tmp_path), device="cpu", num_envs=64, horizon=16, num_minibatches=4,
                         max_minutes=None, max_updates=30, checkpoint_every=1000, bench_every=0, seed=1,
-                        lr=5e-4, lr_schedule="fixed")
+                        lr=5e-4, lr_schedule="fixed", model=ActorCriticCfg(rnn_segments=False))
     tt.train(cfg, env=env)
     with open(tmp_path / "learn" / "progress.csv") as f:
         rows = list(csv.DictReader(f))
