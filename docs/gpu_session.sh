@@ -6,8 +6,9 @@
 # student) run folders, evaluation results, and results.tar.gz holding all the small files.
 # Stages: (1) the PPO update's RNN pass, step loop vs segments -> pick the faster; (2) the environment under the
 # committed teacher (in-hand contact load), eager vs captured refresh -> pick the faster; (3) teacher training;
-# (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) the kernel cache packed for the next
-# session; (7) solver-setting benchmark; (8) random-action benchmark at 1024, 4096 and 8192 worlds, and the eager refresh.
+# (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) the kernel cache packed for
+# the next session; (7) solver-setting benchmark; (8) random-action benchmark at 1024, 4096 and 8192 worlds, and the
+# eager refresh at the largest.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
