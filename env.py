@@ -97,7 +97,7 @@ class CatchEnvCfg:
     refresh_every: int = 8  # control steps between object refreshes (see module docstring)
     capture_refresh: bool = True  # replay the refresh's solver notification from a graph captured at the first refresh
     #                               (Newton allows capturing it): 219,195 -> 259,314 env-steps/s at 8192 worlds, H200
-    #                               (docs/benchmarks.md); --no-capture-refresh for the eager notification
+    #                               (docs/benchmarks.md); eager: --no-capture-refresh (env.py --bench), --no-env.capture-refresh
     obs_latency_steps: tuple[int, ...] = (7, 10)  # control steps (20 ms each) the observations lag, inclusive
     action_latency_steps: tuple[int, ...] = (0, 1)  # control steps the actions lag: 140-220 ms in all, ~190 ms mean
     # --- noise (std devs of Gaussian observation noise)

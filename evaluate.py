@@ -2,6 +2,7 @@
 
     python evaluate.py                                      # checkpoints/teacher.pt on the 12 training objects
     python evaluate.py --novel                              # the 18 novel objects (results/novel)
+    python evaluate.py --policy still --out results/still   # the baseline: zero actions, the robot holds still
     python evaluate.py --checkpoint runs/teacher_v1/best.pt --out results/v1 --video results/v1/catches.mp4
     python evaluate.py --view                               # watch in the browser (viser, 127.0.0.1:8080)
     python evaluate.py --record results/train/episodes.npz  # save the shown worlds' episodes ...
@@ -69,7 +70,8 @@ KICK_SPEED = 0.1  # m/s of velocity change beyond gravity's within one control s
 @dataclass
 class EvalArgs:
     checkpoint: str = DEFAULT_CHECKPOINT  # policy checkpoint (train_teacher.py writes runs/<name>/best.pt)
-    policy: str = "teacher"  # "teacher" (train_teacher.py checkpoint) | "student" (train_student.py, depth camera)
+    policy: str = "teacher"  # "teacher" (train_teacher.py checkpoint) | "student" (train_student.py, depth camera) |
+    #                          "still" (zero actions, no checkpoint: the baseline)
     novel: bool = False  # evaluate the 18 novel objects (CatchEnvCfg(split="novel")) instead of the 12 training ones
     manifest: str | None = None  # object manifest; None -> the project's (assets/objects/manifest.json)
     out: str | None = None  # output folder; None -> results/train or results/novel
@@ -212,7 +214,24 @@ def load_student(path: str, device) -> StudentRecurrentPolicy:
     return StudentRecurrentPolicy(student.to(device), path)
 
 
-POLICY_LOADERS = {"teacher": load_teacher, "student": load_student}
+class StillPolicy:
+    """The baseline every learned policy must beat: zero actions, so the arm holds its start pose (arm actions are
+    joint velocities) and the hand its mid-range targets. A palm-up start already catches some falling throws."""
+
+    path = "(none: --policy still)"
+
+    def check_env(self, env) -> None:
+        pass
+
+    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(env.num_envs, env.num_actions, device=starts.device)
+
+
+def load_still(path: str, device) -> StillPolicy:
+    return StillPolicy()  # no checkpoint: --checkpoint is ignored
+
+
+POLICY_LOADERS = {"teacher": load_teacher, "student": load_student, "still": load_still}
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -994,7 +1013,7 @@ def main(argv: list[str] | None = None) -> int:
                              record=args.record)
     meta = {"command": shlex.join(["python", "evaluate.py"] + argv), "device": device,
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
-            "git_commit": _git_commit(), "checkpoint": args.checkpoint, "policy": args.policy, "seed": args.seed,
+            "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
             "manifest": args.manifest or "assets/objects/manifest.json"}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,

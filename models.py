@@ -117,7 +117,7 @@ class ActorCriticCfg:
     obs_clip: float = 5.0  # clip of normalised obs, in standard deviations; rl_games
     rnn_segments: bool = True  # PPO update: cut the stored sequences at episode starts and run all segments in one
     #                            RNN call instead of a loop over steps (the same numbers, tested): 40.1 -> 13.7 ms per
-    #                            2048-sequence minibatch on an H200 (`python models.py --bench`); --no-rnn-segments: loop
+    #                            2048-sequence minibatch on an H200 (`python models.py --bench`); --no-model.rnn-segments
 
 
 _ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh}

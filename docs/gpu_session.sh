@@ -44,6 +44,11 @@ pack() {  # every small result so far in one file, refreshed at each stage
         learning_curve.png config.json student_progress.csv -C "$REPO" results 2>/dev/null)  # results/ holds the .md copies too
 }
 run() { "$@" 2>&1 | grep -v --line-buffered -e '^To disable the print warning' -e '^Module ' >> "$JOB/log.txt"; }
+env_bench() {  # env_bench SECONDS FLAGS...: python env.py --bench, its JSON rows appended to env_bench.jsonl
+    local limit=$1; shift
+    timeout "$limit" python3 env.py --bench --steps "$BENCH_STEPS" "$@" 2>>"$JOB/log.txt" | grep '^{' \
+        | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+}
 faster() {  # faster FILE KEY: 1 when the last JSON line of FILE beats the one before it on KEY by more than 5%
     python3 - "$@" <<'EOF'
 import json, sys
@@ -64,16 +69,15 @@ log "PPO update network pass: step loop vs segments"
 timeout 120 python3 models.py --bench --rows "${UPDATE_ROWS:-2048}" 2>>"$JOB/log.txt" | tee -a "$JOB/log.txt" > "$JOB/update_bench.jsonl"
 # explicit flags either way: a resumed run's saved config would otherwise keep its old setting
 if [ "$(faster "$JOB/update_bench.jsonl" ms_per_minibatch)" = 1 ]; then TEACHER_EXTRA="$TEACHER_EXTRA --model.rnn-segments"
-else TEACHER_EXTRA="$TEACHER_EXTRA --model.no-rnn-segments"; fi
+else TEACHER_EXTRA="$TEACHER_EXTRA --no-model.rnn-segments"; fi
 
 if [ "$CAPTURE_BENCH" = 1 ]; then
     log "env benchmark under the committed teacher: worlds $BENCH_WORLDS, eager then captured refresh"
     for extra in "--no-capture-refresh" "--capture-refresh"; do
-        timeout 420 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
-            $extra 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+        env_bench 420 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $extra
     done
     if [ "$(faster "$JOB/env_bench.jsonl" ms_per_step)" = 1 ]; then TEACHER_EXTRA="$TEACHER_EXTRA --env.capture-refresh"
-    else TEACHER_EXTRA="$TEACHER_EXTRA --env.no-capture-refresh"; fi
+    else TEACHER_EXTRA="$TEACHER_EXTRA --no-env.capture-refresh"; fi
 else
     TEACHER_EXTRA="$TEACHER_EXTRA --env.capture-refresh"  # the default since the H200 measurement (docs/benchmarks.md)
 fi
@@ -128,13 +132,10 @@ tar -C "$HOME/.cache" -cf - warp 2>/dev/null | xz -T0 -3 > "$JOB/warp_cache.tar.
 if [ "$SOLVER_BENCH" = 1 ]; then
     log "solver settings under the trained teacher: default, then 10 iterations / 8 line-search iterations"
     for set in "" "--solver-iterations 10 --ls-iterations 8"; do
-        timeout 200 python3 env.py --bench --worlds $BENCH_WORLDS --steps "$BENCH_STEPS" --policy checkpoints/teacher.pt \
-            $set 2>>"$JOB/log.txt" | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+        env_bench 200 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $set
     done
 fi
 log "env benchmark with random actions (issue 3's three sizes on one card), then the largest with the eager refresh"
-timeout 300 python3 env.py --bench --worlds $PLAIN_WORLDS --steps "$BENCH_STEPS" 2>>"$JOB/log.txt" | grep '^{' \
-    | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
-timeout 200 python3 env.py --bench --worlds "${PLAIN_WORLDS##* }" --steps "$BENCH_STEPS" --no-capture-refresh 2>>"$JOB/log.txt" \
-    | grep '^{' | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+env_bench 300 --worlds $PLAIN_WORLDS
+env_bench 200 --worlds "${PLAIN_WORLDS##* }" --no-capture-refresh
 log "done"

@@ -315,3 +315,24 @@ def test_video_only_films_the_replayed_tosses(manifest, ev_env, tmp_path, capsys
     with Image.open(clip) as im:
         assert im.size == (64, 48) and getattr(im, "n_frames", 1) >= 5
     assert not (tmp_path / "res").exists()  # nothing was evaluated
+
+
+def test_still_baseline_needs_no_checkpoint_and_holds_the_start_pose(manifest, ev_env, tmp_path):
+    """--policy still: the zero-action baseline runs with no checkpoint, and zero actions keep the arm where it started."""
+    argv = ["--policy", "still", "--checkpoint", str(tmp_path / "missing.pt"), "--manifest", manifest, "--num-envs", "2",
+            "--episodes-per-object", "1", "--bench-tosses", "none", "--device", "cpu", "--out", str(tmp_path / "still")]
+    assert ev.main(argv) == 0
+    res = json.loads((tmp_path / "still" / "results.json").read_text())
+    assert res["meta"]["policy"] == "still" and "still" in res["meta"]["checkpoint"] and res["episodes"] >= 2
+
+    policy, obs = ev.StillPolicy(), ev_env.reset()
+    starts = torch.ones(ev_env.num_envs, dtype=torch.bool)
+    arm_start = ev_env.q[:, :6].clone()
+    ended = torch.zeros(ev_env.num_envs, dtype=torch.bool)
+    for _ in range(15):
+        obs, _, done, _ = ev_env.step(policy(obs, ev_env, starts))
+        ended |= done
+        starts = done
+    assert (~ended).any()
+    drift = (ev_env.q[:, :6] - arm_start).abs().amax(dim=1)[~ended]
+    assert (drift < 0.02).all(), drift
