@@ -545,6 +545,10 @@ def plot_learning_curves(rows: list[dict], path: str) -> None:
     for row_axes, x, xlabel in ((axes[0], steps, "env steps (M)"), (axes[1], minutes, "wall time (min)")):
         ax = row_axes[0]
         ax.plot(gap(x), gap(col("success_rate")), lw=1, label="training episodes")
+        for mode, style in (("underhand", ":"), ("overhand", "-.")):  # the per-mode curricula's running rates
+            ema = col(f"curriculum/success_ema/{mode}")
+            if np.isfinite(ema).any():
+                ax.plot(gap(x), gap(ema), style, lw=1, label=f"{mode} (curriculum EMA)")
         bench = col("benchmark/success_rate")
         ok = np.isfinite(bench)
         if ok.any():
