@@ -2,16 +2,21 @@
 
 Run from the repository root (CPU is enough, about 3 minutes with a warm kernel cache):
     python docs/overhand_diagnosis.py [--checkpoint checkpoints/teacher.pt] [--worlds 32] [--steps 300]
+    python docs/overhand_diagnosis.py --pose-search   # an alternative: a start pose with the palm toward the thrower
 
 Prints, for throw stages 0, 0.3 and 1, the quantiles of the sampled throws (start height, speed, flight time, vertical
 speed and descent angle on arrival at the target); then, for each mode on the curriculum's first stage (ball and
 cuboid, the easiest throws: what the overhand curriculum has trained on all along), the teacher's successes and how
-close the object came to the palm centre.
+close the object came to the palm centre. --pose-search instead looks for arm joint angles (within the limits, by
+Newton's forward kinematics: random starts, then a shrinking random walk) that put the palm centre at (0.30, 0, 0.42) m
+facing the thrower (+x) with the fingers up: the human overhand catch, one candidate for the overhand mode.
 """
 import argparse
+import math
 import os
 import sys
 
+import newton
 import torch
 import warp as wp
 
@@ -66,12 +71,53 @@ def replay(checkpoint: str, overhand_share: float, worlds: int, steps: int) -> N
           f"{sorted(d for _, d in episodes)[n // 2]:.3f} m")
 
 
+def pose_search(worlds: int = 64, restarts: int = 4, steps: int = 120) -> None:
+    env = CatchEnv(worlds, "cpu", CatchEnvCfg(seed=0))
+    model, state = env.scene.model, env.physics.state_0
+    lo, hi = env.joint_lower[:6], env.joint_upper[:6]
+    want_pos, want_normal, want_fingers = torch.tensor([0.30, 0.0, 0.42]), torch.tensor([1.0, 0, 0]), torch.tensor([0, 0, 1.0])
+
+    def pose_error(arm_q):  # (worlds, 6) -> m of palm-centre error + 0.3 x (1 - cos) of each direction
+        env.q[:, :6], env.q[:, 6:22] = arm_q, 0.0
+        newton.eval_fk(model, state.joint_q, state.joint_qd, state)
+        palm_pos, normal, tips, _, _, _ = env.frames()
+        fingers = torch.nn.functional.normalize(tips.mean(1) - palm_pos, dim=-1)
+        err = ((palm_pos - want_pos).norm(dim=-1) + 0.3 * (1 - normal @ want_normal)
+               + 0.3 * (1 - fingers @ want_fingers))
+        return err, palm_pos, normal, fingers
+
+    g = torch.Generator().manual_seed(0)
+    best = (math.inf, None)
+    for _ in range(restarts):
+        q = lo + (hi - lo) * torch.rand(worlds, 6, generator=g)
+        err, _, _, _ = pose_error(q)
+        q, e, sigma = q[int(err.argmin())].clone(), float(err.min()), 0.4
+        for _ in range(steps):
+            trial = (q + sigma * torch.randn(worlds, 6, generator=g)).clamp(lo, hi)
+            trial[0] = q
+            err, _, _, _ = pose_error(trial)
+            if float(err.min()) < e - 1e-6:
+                q, e = trial[int(err.argmin())].clone(), float(err.min())
+            else:
+                sigma = max(0.9 * sigma, 0.003)
+        best = min(best, (e, q), key=lambda b: b[0])
+    e, q = best
+    _, palm_pos, normal, fingers = pose_error(q.repeat(worlds, 1))
+    r = lambda t: [round(v, 3) for v in t.tolist()]  # noqa: E731
+    print(f"palm toward the thrower, fingers up: arm q {r(q)} rad, error {e:.4f}; palm centre {r(palm_pos[0])} m, "
+          f"normal {r(normal[0])}, fingers {r(fingers[0])}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default="checkpoints/teacher.pt")
     parser.add_argument("--worlds", type=int, default=32)
     parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--pose-search", action="store_true", help="search a palm-toward-the-thrower start pose")
     args = parser.parse_args()
+    if args.pose_search:
+        pose_search()
+        return
     throw_statistics(CatchEnv(8, "cpu", CatchEnvCfg(seed=0)))
     print(f"the teacher ({args.checkpoint}) on the first curriculum stage, {args.worlds} worlds, {args.steps} steps:")
     for share in (0.0, 1.0):
