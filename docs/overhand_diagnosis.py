@@ -3,6 +3,7 @@
 Run from the repository root (CPU is enough, about 3 minutes with a warm kernel cache):
     python docs/overhand_diagnosis.py [--checkpoint checkpoints/teacher.pt] [--worlds 32] [--steps 300]
     python docs/overhand_diagnosis.py --pose-search   # an alternative: a start pose with the palm toward the thrower
+    python docs/overhand_diagnosis.py --scripted-catch  # ... and whether a scripted closing hand catches in it
 
 Prints, for throw stages 0, 0.3 and 1, the quantiles of the sampled throws (start height, speed, flight time, vertical
 speed and descent angle on arrival at the target); then, for each mode on the curriculum's first stage (ball and
@@ -10,6 +11,8 @@ cuboid, the easiest throws: what the overhand curriculum has trained on all alon
 close the object came to the palm centre. --pose-search instead looks for arm joint angles (within the limits, by
 Newton's forward kinematics: random starts, then a shrinking random walk) that put the palm centre at (0.30, 0, 0.42) m
 facing the thrower (+x) with the fingers up: the human overhand catch, one candidate for the overhand mode.
+--scripted-catch throws a ball flat at that palm (8 worlds, four throw variants) and closes the hand once the ball is
+near, the script that catches palm-up lobs in tests/test_env.py.
 """
 import argparse
 import math
@@ -108,15 +111,65 @@ def pose_search(worlds: int = 64, restarts: int = 4, steps: int = 120) -> None:
           f"normal {r(normal[0])}, fingers {r(fingers[0])}")
 
 
+PALM_FORWARD_ARM_Q = (0.091, -0.842, -0.052, 0.169, -0.698, -6.043)  # rad: what --pose-search prints
+
+
+def scripted_catch(worlds: int = 8) -> None:
+    import json
+    import tempfile
+
+    import scene
+    from env import load_tosses
+
+    env = CatchEnv(worlds, "cpu", CatchEnvCfg(seed=0, noise_start_pose=0.0, overhand_share=1.0))
+    env.arm_home_overhand = torch.tensor(PALM_FORWARD_ARM_Q)
+    env._begin_wait(torch.ones(worlds, dtype=torch.bool))  # every robot at that pose
+    palm_pos, normal, *_ = env.frames()
+    lo, hi = env.joint_lower[6:], env.joint_upper[6:]
+    hand = lambda q: 2 * (torch.as_tensor(q, dtype=torch.float32) - lo) / (hi - lo) - 1  # noqa: E731
+    open_a, closed_a = hand(scene.HAND_OPEN), hand([1.3, 0.0, 1.1, 0.9] * 3 + [1.6, 1.2, 1.0, 0.8])
+    gravity = torch.tensor([0.0, 0.0, -9.81])
+    target = palm_pos[0] + 0.05 * normal[0]  # just in front of the palm face
+    for flight, scale, close_radius in ((0.3, 1.0, 0.09), (0.5, 1.0, 0.09), (0.3, 1.0, 0.12), (0.4, 1.3, 0.10)):
+        tosses = []
+        for i in range(worlds):  # from 0.60-0.95 m in front, level with the target
+            start = target + torch.tensor([0.6 + 0.05 * i, 0.0, 0.0])
+            vel = (target - start - 0.5 * gravity * flight**2) / flight
+            tosses.append({"object": "ball", "scale": scale, "mode": "overhand", "start": start.tolist(),
+                           "velocity": vel.tolist(), "spin": [0, 0, 0], "target": target.tolist()})
+        with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
+            json.dump({"tosses": tosses}, f)
+        env.toss_list = load_tosses(f.name, env.object_names, env.cfg.object_scales)
+        os.unlink(f.name)
+        env._begin_wait(torch.ones(worlds, dtype=torch.bool))
+        outcome = torch.full((worlds,), -1)
+        for _ in range(env.max_episode_steps + 2 * env.cfg.refresh_every):
+            palm, _, _, obj, _, _ = env.frames()
+            near = ((obj - palm).norm(dim=-1) < close_radius) & ~env.waiting
+            action = torch.zeros(worlds, env.num_actions)
+            action[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
+            _, _, done, info = env.step(action)
+            first = done & (outcome < 0)
+            outcome[first] = info["success"][first].long()
+            if (outcome >= 0).all():
+                break
+        print(f"  flight {flight} s ({vel.norm():.2f} m/s from the farthest start), ball x{scale}, closing within {close_radius} m: "
+              f"caught {int((outcome == 1).sum())} of {worlds}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default="checkpoints/teacher.pt")
     parser.add_argument("--worlds", type=int, default=32)
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--pose-search", action="store_true", help="search a palm-toward-the-thrower start pose")
+    parser.add_argument("--scripted-catch", action="store_true", help="scripted catches of flat throws in that pose")
     args = parser.parse_args()
     if args.pose_search:
         pose_search()
+        return
+    if args.scripted_catch:
+        scripted_catch()
         return
     throw_statistics(CatchEnv(8, "cpu", CatchEnvCfg(seed=0)))
     print(f"the teacher ({args.checkpoint}) on the first curriculum stage, {args.worlds} worlds, {args.steps} steps:")
