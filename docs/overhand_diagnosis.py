@@ -153,8 +153,8 @@ def scripted_catch(worlds: int = 8) -> None:
             outcome[first] = info["success"][first].long()
             if (outcome >= 0).all():
                 break
-        print(f"  flight {flight} s ({vel.norm():.2f} m/s from the farthest start), ball x{scale}, closing within {close_radius} m: "
-              f"caught {int((outcome == 1).sum())} of {worlds}")
+        print(f"  flight {flight} s ({vel.norm():.2f} m/s from the farthest start), ball x{scale}, closing within "
+              f"{close_radius} m: caught {int((outcome == 1).sum())} of {worlds}")
 
 
 def main() -> None:
