@@ -78,7 +78,8 @@ def pose_search(worlds: int = 64, restarts: int = 4, steps: int = 120) -> None:
     env = CatchEnv(worlds, "cpu", CatchEnvCfg(seed=0))
     model, state = env.scene.model, env.physics.state_0
     lo, hi = env.joint_lower[:6], env.joint_upper[:6]
-    want_pos, want_normal, want_fingers = torch.tensor([0.30, 0.0, 0.42]), torch.tensor([1.0, 0, 0]), torch.tensor([0, 0, 1.0])
+    want_pos = torch.tensor([0.30, 0.0, 0.42])  # m, in the reach box, near the palm-down pose's (0.29, 0, 0.45)
+    want_normal, want_fingers = torch.tensor([1.0, 0, 0]), torch.tensor([0, 0, 1.0])  # toward the thrower; up
 
     def pose_error(arm_q):  # (worlds, 6) -> m of palm-centre error + 0.3 x (1 - cos) of each direction
         env.q[:, :6], env.q[:, 6:22] = arm_q, 0.0
