@@ -551,6 +551,12 @@ class CatchEnv:
         # a waiting world holds its start pose
         self.target[:, :22] = torch.where(self.waiting.unsqueeze(-1), self.target[:, :22], new_target)
 
+    def hand_action_for(self, hand_q) -> torch.Tensor:
+        """The hand's 16 action entries that hold it at joint angles hand_q (rad): the inverse of the absolute map
+        in _apply_actions (scripted policies, tests)."""
+        lo, hi = self.joint_lower[6:], self.joint_upper[6:]
+        return 2 * (torch.as_tensor(hand_q, dtype=torch.float32, device=lo.device) - lo) / (hi - lo) - 1
+
     def _post_step(self, actions: torch.Tensor):
         cfg, N = self.cfg, self.num_envs
         palm_pos, palm_normal, tip_pos, obj_pos, obj_quat, palm = self.frames()

@@ -80,6 +80,8 @@ HAND_ARMATURE = 0.0015  # kg m^2
 ARM_HOME_UNDERHAND = (0.0, -0.16, -0.08, math.pi, 2.4, 0.0)
 ARM_HOME_OVERHAND = (0.0, -0.64, -0.96, 0.0, 1.6, 0.0)
 HAND_OPEN = (0.0,) * NUM_HAND_DOFS
+# a power grasp around a ball in the palm (rad; three fingers, then the thumb): what the scripted catches close to
+HAND_CLOSED = (1.3, 0.0, 1.1, 0.9) * 3 + (1.6, 1.2, 1.0, 0.8)
 
 # Contact settings: shapes closer than RIGID_GAP produce contact candidates (the solver acts once
 # they touch); robot shapes share collision group -1 (no self-collision), the object uses group 1.

@@ -126,9 +126,7 @@ def scripted_catch(worlds: int = 8) -> None:
     env.arm_home_overhand = torch.tensor(PALM_FORWARD_ARM_Q)
     env._begin_wait(torch.ones(worlds, dtype=torch.bool))  # every robot at that pose
     palm_pos, normal, *_ = env.frames()
-    lo, hi = env.joint_lower[6:], env.joint_upper[6:]
-    hand = lambda q: 2 * (torch.as_tensor(q, dtype=torch.float32) - lo) / (hi - lo) - 1  # noqa: E731
-    open_a, closed_a = hand(scene.HAND_OPEN), hand([1.3, 0.0, 1.1, 0.9] * 3 + [1.6, 1.2, 1.0, 0.8])
+    open_a, closed_a = env.hand_action_for(scene.HAND_OPEN), env.hand_action_for(scene.HAND_CLOSED)
     gravity = torch.tensor([0.0, 0.0, -9.81])
     target = palm_pos[0] + 0.05 * normal[0]  # just in front of the palm face
     for flight, scale, close_radius in ((0.3, 1.0, 0.09), (0.5, 1.0, 0.09), (0.3, 1.0, 0.12), (0.4, 1.3, 0.10)):

@@ -56,11 +56,6 @@ def catch_env(tmp_path_factory):
     return env
 
 
-def hand_action(env, hand_q):
-    lo, hi = env.joint_lower[6:], env.joint_upper[6:]
-    return 2 * (torch.as_tensor(hand_q, dtype=torch.float32) - lo) / (hi - lo) - 1
-
-
 def run_episode(env, policy, max_steps=None):
     """Step until every world has finished one episode; returns each world's first outcome."""
     outcome = torch.full((env.num_envs,), -1)
@@ -165,8 +160,8 @@ def test_scripted_closing_hand_catches_and_open_hand_does_not(catch_env, replay)
     env = catch_env
     env.cfg.noise_start_pose = 0.0
     replay(palm_tosses(env))
-    open_a = hand_action(env, scene.HAND_OPEN)
-    closed_a = hand_action(env, [1.3, 0.0, 1.1, 0.9] * 3 + [1.6, 1.2, 1.0, 0.8])
+    open_a = env.hand_action_for(scene.HAND_OPEN)
+    closed_a = env.hand_action_for(scene.HAND_CLOSED)
 
     def closing(env):
         palm_pos, _, _, obj_pos, _, _ = env.frames()

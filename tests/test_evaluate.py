@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import evaluate as ev  # noqa: E402
 import scene  # noqa: E402
 from models import ActorCritic, ActorCriticCfg, CheckpointError, save_checkpoint  # noqa: E402
-from test_env import hand_action, write_user_manifest  # noqa: E402
+from test_env import write_user_manifest  # noqa: E402
 
 NUM_WORLDS = 4
 SCALES = (1.0, 1.3)
@@ -55,14 +55,14 @@ def env(ev_env):
 def open_hand(env):
     """Never closes the hand; the arm holds its start pose."""
     a = torch.zeros(env.num_envs, env.num_actions)
-    a[:, 6:] = hand_action(env, scene.HAND_OPEN)
+    a[:, 6:] = env.hand_action_for(scene.HAND_OPEN)
     return lambda obs, env, starts: a
 
 
 def closing_hand(env):
     """Closes the fingers once the object is within 9 cm of the palm centre (tests/test_env.py's catcher)."""
-    open_a = hand_action(env, scene.HAND_OPEN)
-    closed_a = hand_action(env, [1.3, 0.0, 1.1, 0.9] * 3 + [1.6, 1.2, 1.0, 0.8])
+    open_a = env.hand_action_for(scene.HAND_OPEN)
+    closed_a = env.hand_action_for(scene.HAND_CLOSED)
 
     def policy(obs, env, starts):
         palm_pos, _, _, obj_pos, _, _ = env.frames()
