@@ -185,7 +185,7 @@ def scripted_catch(worlds: int = 8) -> None:
               f"{close_radius} m: caught {int((outcome == 1).sum())} of {worlds}")
 
 
-def palm_lobs() -> None:
+def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = None) -> None:
     """Every training object at scales 1 and 1.3 lobbed into the palm-up hand of the underhand start pose (0.6 s
     from 0.9 m in front, 0.6 m above, 2.45 m/s), the arm held still, the hand closed by three scripts: on the true
     distance, on the delayed observation as it is, and on the delayed observation carried forward over its latency
@@ -199,7 +199,9 @@ def palm_lobs() -> None:
     from env import load_tosses
 
     worlds = 24
-    env = CatchEnv(worlds, "cpu", CatchEnvCfg(seed=0, noise_start_pose=0.0, overhand_share=0.0))
+    solver = {k: v for k, v in (("solver_iterations", solver_iterations), ("ls_iterations", ls_iterations)) if v}
+    env = CatchEnv(worlds, "cpu", CatchEnvCfg(seed=0, noise_start_pose=0.0, overhand_share=0.0, **solver))
+    print(f"  solver iterations {env.cfg.solver_iterations}, line-search iterations {env.cfg.ls_iterations}")
     env._begin_wait(torch.ones(worlds, dtype=torch.bool))
     target = env.frames()[0][0] + torch.tensor([0.0, 0.0, 0.06])  # 6 cm above the palm centre
     start, flight = target + torch.tensor([0.9, 0.0, 0.6]), 0.6
@@ -242,9 +244,12 @@ def main() -> None:
     parser.add_argument("--scripted-catch", action="store_true", help="scripted catches of flat throws in that pose")
     parser.add_argument("--throws", action="store_true", help="only the throw statistics and the reach budget")
     parser.add_argument("--palm-lobs", action="store_true", help="scripted catches of lobs into the palm-up hand")
+    parser.add_argument("--solver-iterations", type=int, default=None, help="--palm-lobs with this many solver "
+                        "iterations (CatchEnvCfg.solver_iterations; default the env's)")
+    parser.add_argument("--ls-iterations", type=int, default=None, help="--palm-lobs line-search iterations")
     args = parser.parse_args()
     if args.palm_lobs:
-        palm_lobs()
+        palm_lobs(args.solver_iterations, args.ls_iterations)
         return
     if args.pose_search:
         pose_search()
