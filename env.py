@@ -150,6 +150,9 @@ class CatchEnvCfg:
     depth_width: int = 64  # px
     depth_height: int = 64  # px
     depth_fov_deg: float = scene.CAMERA_FOV_DEG  # deg, vertical field of view (paper: 100)
+    # m, robot base frame: the point the camera (at scene.CAMERA_POS, behind the robot) looks at; the default is level
+    # (docs/depth_visibility.py: 99% of a full-range flight in view, 71% with the first aim, (0.6, 0, 0.35))
+    depth_camera_target: tuple[float, float, float] = scene.CAMERA_TARGET
     depth_near: float = 0.1  # m, closer returns are clipped to this
     depth_far: float = 3.0  # m, misses and farther returns read this
     depth_noise: float = 0.005  # m, Gaussian noise std per pixel (augmentation)
@@ -193,10 +196,14 @@ class CatchEnvCfg:
             raise ValueError(f"CatchEnvCfg.hand_action: only 'absolute' is implemented, got {self.hand_action!r}")
         if self.objects_start < 1:
             raise ValueError("CatchEnvCfg.objects_start must be >= 1")
+        aim = [float(v) for v in self.depth_camera_target]
+        if len(aim) != 3 or math.dist(aim, scene.CAMERA_POS) < 0.1:
+            raise ValueError(f"CatchEnvCfg.depth_camera_target must be a point (x, y, z) in m at least 0.1 m from the "
+                             f"camera at {scene.CAMERA_POS}, got {self.depth_camera_target!r}")
 
 
 # CatchEnvCfg fields added after checkpoints were first written, and the value the older checkpoints' runs had
-_PREDATED_CFG = {"overhand_pose": "palm_down", "arm_action": "joint"}
+_PREDATED_CFG = {"overhand_pose": "palm_down", "arm_action": "joint", "depth_camera_target": scene.CAMERA_TARGET_FIRST}
 
 
 def saved_env_cfg(d: dict | None) -> dict:
@@ -413,7 +420,8 @@ class CatchEnv:
         self.camera = newton.sensors.SensorCamera(self.scene.model, load_textures=False)
         self.camera_rays = newton.sensors.SensorCamera.compute_camera_rays_pinhole(
             W, H, camera_fov=math.radians(cfg.depth_fov_deg), device=self.wp_device)
-        self.camera_tf = wp.array([scene.camera_xform()] * N, dtype=wp.transformf, device=self.wp_device)
+        self.camera_tf = wp.array([scene.camera_xform(tuple(cfg.depth_camera_target))] * N, dtype=wp.transformf,
+                                  device=self.wp_device)
         self.depth_image = self.camera.allocate_image_depth_forward(N, W, H)
         self.depth_view = wp.to_torch(self.depth_image)
         self.obs_dims["depth"] = (1, H, W)

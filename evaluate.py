@@ -209,11 +209,14 @@ class StudentRecurrentPolicy:
         self.trained_env = trained_env or {}  # the CatchEnvCfg the checkpoint's run used ({}: unknown)
 
     def env_overrides(self) -> dict:
-        """The CatchEnvCfg fields the student's inputs need: the depth camera at its trained size and range."""
+        """The CatchEnvCfg fields the student's inputs need: the depth camera at its trained size, range and aim."""
         _, h, w = self.student.obs_dims["depth"]
         cfg = self.student.cfg
+        aim = {"depth_camera_target": tuple(self.trained_env["depth_camera_target"])} \
+            if "depth_camera_target" in self.trained_env else {}
         return {"depth": True, "depth_width": int(w), "depth_height": int(h), "depth_near": cfg.depth_near,
-                "depth_far": cfg.depth_far, **{k: self.trained_env[k] for k in TRAINED_ENV_FIELDS if k in self.trained_env}}
+                "depth_far": cfg.depth_far, **aim,
+                **{k: self.trained_env[k] for k in TRAINED_ENV_FIELDS if k in self.trained_env}}
 
     def check_env(self, env) -> None:
         dims = self.student.obs_dims

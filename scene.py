@@ -57,10 +57,14 @@ ADAPTER_THICKNESS = 0.02  # m
 ADAPTER_RADIUS = 0.04  # m
 ADAPTER_XFORM = wp.transform((0.0, 0.0, ADAPTER_THICKNESS), wp.quat_identity())  # flange -> palm
 
-# A depth camera "behind the robot" (the paper's set-up): 0.6 m behind and 0.9 m above the base,
-# looking forward and down at the reach box and the incoming throws; 100 deg field of view.
+# A depth camera "behind the robot" (the paper's set-up): 0.6 m behind and 0.9 m above the base, looking forward
+# along a level axis at the incoming throws, the reach box in the lower half of its 100 deg field of view.
 CAMERA_POS = (-0.6, 0.0, 0.9)  # m, robot base frame
-CAMERA_TARGET = (0.6, 0.0, 0.35)  # m, a point the optical axis passes through
+# m, a point the optical axis passes through (CatchEnvCfg.depth_camera_target's default). Level: the object's centre
+# is in view for 99% of a full-range flight, against 71% aimed down at CAMERA_TARGET_FIRST, where 29% of it passed
+# above the image (python docs/depth_visibility.py --geometry)
+CAMERA_TARGET = (0.6, 0.0, 0.9)
+CAMERA_TARGET_FIRST = (0.6, 0.0, 0.35)  # m, the aim until 2026-12-14: the students trained before then saw this view
 CAMERA_FOV_DEG = 100.0  # deg, vertical field of view (paper)
 
 # PD position control. Arm: our choice, stiff enough to hold any pose against gravity well inside
@@ -111,9 +115,9 @@ def urdf_frames(path: str) -> dict[str, tuple[str, tuple[float, float, float]]]:
     return frames
 
 
-def camera_xform() -> wp.transform:
-    """The depth camera's pose in the robot base frame (see CAMERA_POS)."""
-    return look_at(CAMERA_POS, CAMERA_TARGET)
+def camera_xform(target=CAMERA_TARGET) -> wp.transform:
+    """The depth camera's pose in the robot base frame: at CAMERA_POS, looking at `target` (m)."""
+    return look_at(CAMERA_POS, target)
 
 
 def add_robot(builder: newton.ModelBuilder) -> dict:

@@ -47,6 +47,7 @@ from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, Checkpoin
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, dataclass_from_dict, gaussian_log_prob, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
+from env import CatchEnvCfg
 from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
 CHECKPOINT_FORMAT = STUDENT_FORMAT
@@ -99,6 +100,9 @@ class StudentCfg:
     critic_lr: float = 5e-4  # Adam lr of the critic (its own optimiser, no warm-up: it starts trained); TeacherCfg.lr
     depth_width: int = 64  # px (CatchEnvCfg.depth_width)
     depth_height: int = 64  # px
+    # m, the point the camera behind the robot looks at (CatchEnvCfg.depth_camera_target: level by default); a resumed
+    # run must keep its own (students saved before 2026-12-14 were trained with scene.CAMERA_TARGET_FIRST)
+    depth_camera_target: tuple[float, float, float] = CatchEnvCfg.depth_camera_target
     checkpoint_every: int = 25  # updates
     net: StudentNetCfg = field(default_factory=StudentNetCfg)
 
@@ -197,6 +201,7 @@ def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     saved = teacher_payload.get("config", {}).get("env")
     base = dataclass_from_dict(CatchEnvCfg, saved_env_cfg(saved))  # evaluate.py's rule: no saved cfg predates all
     env_cfg = dataclasses.replace(base, depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
+                                  depth_camera_target=tuple(cfg.depth_camera_target),  # the student's, not the teacher's
                                   throw_curriculum=False, object_curriculum=False, toss_file=None, seed=cfg.seed + rank)
     env = CatchEnv(cfg.num_envs, cfg.device, env_cfg)
     env.load_state_dict(teacher_payload["env"])  # stages as the teacher left them; they no longer move

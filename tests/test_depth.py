@@ -34,7 +34,7 @@ def place_object(env, world, pos):
 def test_depth_of_a_ball_at_a_known_distance(depth_env):
     env = depth_env
     cam = np.array(scene.CAMERA_POS)
-    axis = np.array(scene.CAMERA_TARGET) - cam
+    axis = np.array(env.cfg.depth_camera_target) - cam
     axis /= np.linalg.norm(axis)
     distance, radius = 0.5, 0.0325  # the user manifest's ball (variant 0)
     sel_ball = env.variant_object[env.variant[0]] == 0
@@ -52,6 +52,27 @@ def test_depth_of_a_ball_at_a_known_distance(depth_env):
     # the same world with the object moved away: the centre sees past it, to the robot behind
     place_object(env, 0, (0.0, 0.0, 50.0))
     assert env.render_depth()[0][H // 2, W // 2] > distance + 0.03
+
+
+def test_the_camera_sees_a_high_lob_near_its_apex(depth_env):
+    # a full-range lob climbs well above the robot: at (0.3, 0, 1.6) m, 38 deg above the camera's level axis (and 62
+    # deg above the first, downward aim, outside its 50 deg half field of view), the student must still see the ball
+    env = depth_env
+    cam = np.array(scene.CAMERA_POS)
+    axis = np.array(env.cfg.depth_camera_target) - cam
+    axis /= np.linalg.norm(axis)
+    ball = np.array((0.3, 0.0, 1.6))
+    place_object(env, 1, (0.0, 0.0, 50.0))
+    without = env.render_depth()[1].clone()
+    place_object(env, 1, ball)
+    with_ball = env.render_depth()[1]
+    pixels = (with_ball - without).abs() > 0.02
+    assert pixels.any(), "the ball near the apex of a high lob is outside the depth image"
+    planar = float((ball - cam) @ axis)  # the depth of its centre along the optical axis
+    nearest = with_ball[pixels].min().item()
+    assert planar - 0.08 < nearest < planar + 0.01, (nearest, planar)  # its near surface (ball or box variant)
+    rows = torch.nonzero(pixels)[:, 0]
+    assert (rows < pixels.shape[0] // 4).all(), rows  # near the top of the image (row 0 is up), a few pixels
 
 
 def test_depth_observation_is_delayed_like_the_others(depth_env):
