@@ -296,6 +296,12 @@ def test_student_checkpoint_loads_and_asks_for_its_depth_camera(env, tmp_path):
     policy = ev.load_student(str(tmp_path / "student.pt"), "cpu")
     assert policy.env_overrides()["depth"] is True
     assert (policy.env_overrides()["depth_height"], policy.env_overrides()["depth_width"]) == (24, 32)
+    import scene  # a student that saved no env settings predates the level camera: it is shown the view it learned
+    assert policy.env_overrides()["depth_camera_target"] == scene.CAMERA_TARGET_FIRST
+    save_checkpoint(tmp_path / "level.pt", {"format": STUDENT_FORMAT, "student": student.state_dict(),
+                                            "model": student.describe(),
+                                            "env_cfg": {"depth_camera_target": list(scene.CAMERA_TARGET)}})
+    assert ev.load_student(str(tmp_path / "level.pt"), "cpu").env_overrides()["depth_camera_target"] == scene.CAMERA_TARGET
     with pytest.raises(CheckpointError, match="depth"):
         policy.check_env(env)  # the module env renders no depth
     obs = {"depth": torch.rand(env.num_envs, 1, 24, 32) * 3, "proprio": torch.randn(env.num_envs, dims["proprio"])}

@@ -417,5 +417,9 @@ def test_the_student_trains_on_the_teachers_env_settings(depth_env_small):
     assert env.cfg.depth and (env.cfg.depth_height, env.cfg.depth_width) == DEPTH[1:]
     assert not env.cfg.throw_curriculum and not env.cfg.object_curriculum
     assert env.throw_stage == depth_env_small.throw_stage
+    # the camera's aim is the student's own, not the teacher's: a teacher saved before the aim existed keeps its
+    # start poses (env.saved_env_cfg) but the student still gets today's level camera
+    assert tuple(env.cfg.depth_camera_target) == CatchEnvCfg().depth_camera_target
     old = ts.make_env(cfg, {"env": depth_env_small.state_dict()})  # a checkpoint without env settings: the defaults
     assert old.cfg.speed == CatchEnvCfg().speed
+    assert tuple(old.cfg.depth_camera_target) == CatchEnvCfg().depth_camera_target
