@@ -6,7 +6,7 @@ Run from the repository root (CPU is enough, about 3 minutes with a warm kernel 
     python docs/overhand_diagnosis.py [--checkpoint checkpoints/teacher.pt] [--worlds 32] [--steps 300]
     python docs/overhand_diagnosis.py --pose-search   # a start pose with the palm toward the thrower (scene.py's)
     python docs/overhand_diagnosis.py --scripted-catch  # ... and whether a scripted closing hand catches in it
-    python docs/overhand_diagnosis.py --throws  # only the throw statistics and the reach-in-time budget (~20 s)
+    python docs/overhand_diagnosis.py --throws  # the throw statistics, the reach-in-time budget, the basket turn (~30 s)
     python docs/overhand_diagnosis.py --palm-lobs  # scripted catches of lobs into the palm-up hand (~90 s)
 
 Prints, for throw stages 0, 0.3 and 1, the quantiles of the sampled throws (start height, speed, flight time, vertical
@@ -78,6 +78,42 @@ def reach_budget(env: CatchEnv, draws: int = 20000) -> None:
             shares = "/".join(f"{((dist <= v * left) | (dist < 0.05)).float().mean():.2f}" for v in speeds)
             cells.append(f"{name} distance {quantiles(dist)} m, reachable at {'/'.join(map(str, speeds))} m/s {shares}")
         print(f"  stage {stage}: " + "; ".join(cells))
+
+
+def basket_turn(env: CatchEnv, up: float = 0.95) -> None:
+    """How fast each overhand start pose can become a palm-up basket: for each arm joint alone, the smallest turn
+    (0.1 rad steps, forward kinematics) that tips the palm normal to z >= `up`, the time it takes at that joint's
+    published speed limit, and how far it moves the palm; then the whole move to the underhand start pose."""
+    import newton
+
+    import scene
+
+    speed = env.joint_speed[:6]
+    latency = env.control_dt * (sum(env.cfg.obs_latency_steps) + sum(env.cfg.action_latency_steps)) / 2
+
+    def palm_at(q):
+        env.q[0, :6] = torch.as_tensor(q, dtype=torch.float32)
+        newton.eval_fk(env.scene.model, env.physics.state_0.joint_q, env.physics.state_0.joint_qd, env.physics.state_0)
+        palm_pos, normal = env.frames()[:2]
+        return palm_pos[0].clone(), float(normal[0, 2])
+
+    print(f"palm-up basket (palm normal z >= {up}) from each overhand start by one arm joint's turn, at its speed limit "
+          f"({float(speed.max()):.2f} rad/s), after the mean latency ({latency * 1000:.0f} ms):")
+    for name, home in (("palm_forward", scene.ARM_HOME_OVERHAND), ("palm_down", scene.ARM_HOME_PALM_DOWN)):
+        start_palm, _ = palm_at(home)
+        cells = []
+        for joint in range(6):
+            for turn in sorted((0.1 * k for k in range(-31, 32)), key=abs):
+                q = list(home)
+                q[joint] += turn
+                palm, normal_z = palm_at(q)
+                if normal_z >= up:
+                    cells.append(f"joint {joint + 1} {turn:+.1f} rad in {abs(turn) / float(speed[joint]):.2f} s, palm "
+                                 f"moved {float((palm - start_palm).norm()) * 100:.0f} cm")
+                    break
+        to_underhand = float(((torch.tensor(scene.ARM_HOME_UNDERHAND) - torch.tensor(home)).abs() / speed).max())
+        print(f"  {name}: " + ("; ".join(cells) or "no single joint does it") +
+              f"; all joints to the underhand start pose: {to_underhand:.2f} s")
 
 
 def replay(checkpoint: str, overhand_share: float, worlds: int, steps: int) -> None:
@@ -259,6 +295,7 @@ def main() -> None:
         return
     throw_statistics(CatchEnv(8, "cpu", CatchEnvCfg(seed=0)))
     reach_budget(CatchEnv(8, "cpu", CatchEnvCfg(seed=0)))
+    basket_turn(CatchEnv(1, "cpu", CatchEnvCfg(seed=0)))
     if args.throws:
         return
     print(f"the teacher ({args.checkpoint}) on the first curriculum stage, {args.worlds} worlds, {args.steps} steps:")
