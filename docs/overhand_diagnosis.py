@@ -101,19 +101,27 @@ def basket_turn(env: CatchEnv, up: float = 0.95) -> None:
           f"({float(speed.max()):.2f} rad/s), after the mean latency ({latency * 1000:.0f} ms):")
     for name, home in (("palm_forward", scene.ARM_HOME_OVERHAND), ("palm_down", scene.ARM_HOME_PALM_DOWN)):
         start_palm, _ = palm_at(home)
-        cells = []
+        cells, fastest = [], math.inf
         for joint in range(6):
             for turn in sorted((0.1 * k for k in range(-31, 32)), key=abs):
                 q = list(home)
                 q[joint] += turn
                 palm, normal_z = palm_at(q)
                 if normal_z >= up:
+                    fastest = min(fastest, abs(turn) / float(speed[joint]))
                     cells.append(f"joint {joint + 1} {turn:+.1f} rad in {abs(turn) / float(speed[joint]):.2f} s, palm "
                                  f"moved {float((palm - start_palm).norm()) * 100:.0f} cm")
                     break
         to_underhand = float(((torch.tensor(scene.ARM_HOME_UNDERHAND) - torch.tensor(home)).abs() / speed).max())
         print(f"  {name}: " + ("; ".join(cells) or "no single joint does it") +
               f"; all joints to the underhand start pose: {to_underhand:.2f} s")
+        ready = latency + fastest  # s after launch: the earliest a basket exists
+        shares = []
+        for stage in (0.0, 0.3, 0.6, 1.0):
+            start, vel, _, target = (torch.cat(x) for x in zip(*[env._sample_tosses(env.num_envs, stage)
+                                                                 for _ in range(4096 // env.num_envs)]))
+            shares.append(f"stage {stage}: {(env._flight_time(start, vel, target) > ready).float().mean():.0%}")
+        print(f"    throws still in the air when that basket exists ({ready:.2f} s after launch): " + ", ".join(shares))
 
 
 def replay(checkpoint: str, overhand_share: float, worlds: int, steps: int) -> None:
