@@ -81,8 +81,8 @@ HAND_ARMATURE = 0.0015  # kg m^2
 # Start poses (rad). Underhand (grid search over the DH model): palm centre at (0.31, 0, 0.35) m,
 # palm up and tilted 30 deg toward the thrower, a basket under the falling object. Overhand (the
 # human overhand catch; `python docs/overhand_diagnosis.py --pose-search`): palm centre at
-# (0.30, 0, 0.42) m facing the thrower (+x), fingers up; a 60-70 deg wrist tilt (~0.35 s at the
-# published speed) turns it into a basket for the steep throws. Palm-down (grid search): palm centre
+# (0.30, 0, 0.42) m facing the thrower (+x), fingers up; a 74 deg turn of joint 5 (0.41 s at the
+# published speed; `--throws`) tips the palm normal to z >= 0.95, a basket for the steep throws. Palm-down (grid search): palm centre
 # at (0.29, 0, 0.45) m facing straight down, fingers forward; CatchEnvCfg.overhand_pose="palm_down"
 # starts overhand throws there (issue 3's literal wording), from which the policy needs a 180 deg
 # turn (~1 s) to catch the task's throws, which take 0.4-1.1 s.

@@ -7,7 +7,7 @@ the object moved 50 m up (out of view). Pixels the robot hides, or beyond the fa
 seen, as for the student.
 
 Run from the repository root (CPU is enough, ~2 minutes with a warm kernel cache):
-    python docs/depth_visibility.py [--px 64 128]
+    python docs/depth_visibility.py [--px 64 128] [--aim 0.6 0 0.35]
     python docs/depth_visibility.py --geometry  # ~10 s: 4096 full-range throws, four camera aims, no rendering
 
 --geometry samples throws at the full ranges (throw stage 1), follows each ballistic flight (no spin, no drag) from
@@ -35,20 +35,28 @@ DIST_BINS = (0.0, 1.0, 1.5, 2.0, 2.5, 3.0, float("inf"))  # m, object centre to 
 FLIGHT_BINS = (0.0, 0.25, 0.5, 0.75, 1.0)  # share of the time from launch to the arrival at the target
 
 
-def visibility(px: int, device: str = "cpu") -> list[tuple[float, float, int]]:
+def view_angles(ray: torch.Tensor, aim) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For rays (..., 3) from the camera (at scene.CAMERA_POS, looking at `aim`, up +z as scene.look_at): the distance
+    along the optical axis, the elevation above it and the azimuth beside it (deg, unsigned)."""
+    camera = torch.tensor(scene.CAMERA_POS, device=ray.device)
+    forward = torch.tensor(aim, dtype=torch.float32, device=ray.device) - camera
+    forward = forward / forward.norm()
+    right = torch.linalg.cross(forward, torch.tensor([0.0, 0.0, 1.0], device=ray.device))
+    right = right / right.norm()
+    up = torch.linalg.cross(right, forward)
+    ahead = ray @ forward
+    return ahead, torch.rad2deg(torch.atan2(ray @ up, ahead)), torch.rad2deg(torch.atan2((ray @ right).abs(), ahead))
+
+
+def visibility(px: int, device: str = "cpu", aim=scene.CAMERA_TARGET) -> list[tuple[float, float, int]]:
     """(distance to the camera in m, flight share, object pixels) for every world and step of the flight."""
     cfg = CatchEnvCfg(depth=True, depth_width=px, depth_height=px, toss_file=BENCHMARK_TOSSES,
-                      throw_curriculum=False, object_curriculum=False)
+                      throw_curriculum=False, object_curriculum=False, depth_camera_target=tuple(aim))
     env = CatchEnv(25, device, cfg)
     env.reset()
     hold = torch.zeros(env.num_envs, env.num_actions, device=env.device)
     camera = torch.tensor(scene.CAMERA_POS, device=env.device)
-    forward = torch.tensor(scene.CAMERA_TARGET, device=env.device) - camera
-    forward = forward / forward.norm()
-    right = torch.linalg.cross(forward, torch.tensor([0.0, 0.0, 1.0], device=env.device))
-    right = right / right.norm()
-    up = torch.linalg.cross(right, forward)
-    half_fov = torch.deg2rad(torch.tensor(cfg.depth_fov_deg / 2))  # square images: the same both ways
+    half_fov = cfg.depth_fov_deg / 2  # deg; square images: the same both ways
     obj_body = env.scene.body["object"]
     flight_time = torch.zeros(env.num_envs, device=env.device)
     launched_at = torch.full((env.num_envs,), -1, device=env.device)
@@ -71,10 +79,8 @@ def visibility(px: int, device: str = "cpu") -> list[tuple[float, float, int]]:
         dist = (obj_pos - camera).norm(dim=-1)
         pixels = ((depth - without_object).abs() > 0.02).flatten(1).sum(-1)
         share = (t - launched_at) * env.control_dt / flight_time.clamp_min(1e-3)
-        ray = obj_pos - camera
-        ahead = ray @ forward
-        in_view = (ahead > 0) & (torch.atan2((ray @ up).abs(), ahead) < half_fov) \
-            & (torch.atan2((ray @ right).abs(), ahead) < half_fov)
+        ahead, elevation, azimuth = view_angles(obj_pos - camera, cfg.depth_camera_target)
+        in_view = (ahead > 0) & (elevation.abs() < half_fov) & (azimuth < half_fov)
         for i in torch.nonzero(flying & (share <= 1.0)).flatten().tolist():
             rows.append((float(dist[i]), float(share[i]), int(pixels[i]), bool(in_view[i])))
         done_once |= done & (launched_at > 0)
@@ -98,15 +104,8 @@ def geometry(throws: int = 4096) -> None:
     print("  aim point (m) | centre in view | above the image | beside it | below it | in view, last quarter | "
           f"farther than {far:g} m")
     for aim in ((0.6, 0.0, 0.35), (0.6, 0.0, 0.6), (0.6, 0.0, 0.9), (0.6, 0.0, 1.1)):
-        forward = torch.tensor(aim) - camera
-        forward = forward / forward.norm()
-        right = torch.linalg.cross(forward, torch.tensor([0.0, 0.0, 1.0]))
-        right = right / right.norm()
-        up = torch.linalg.cross(right, forward)
         ray = pos - camera
-        ahead = ray @ forward
-        elevation = torch.rad2deg(torch.atan2(ray @ up, ahead))
-        azimuth = torch.rad2deg(torch.atan2((ray @ right).abs(), ahead))
+        ahead, elevation, azimuth = view_angles(ray, aim)
         in_view = (ahead > 0) & (elevation.abs() < half_fov) & (azimuth < half_fov)
         beside = (azimuth >= half_fov) & (elevation.abs() < half_fov)
         shares = [in_view, elevation >= half_fov, beside, elevation <= -half_fov]
@@ -130,14 +129,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--px", type=int, nargs="+", default=[64, 128])
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--aim", type=float, nargs=3, default=scene.CAMERA_TARGET, metavar=("X", "Y", "Z"),
+                        help="the point the camera looks at, m (the first aim: 0.6 0 0.35)")
     parser.add_argument("--geometry", action="store_true", help="only the field-of-view shares of 4096 throws")
     args = parser.parse_args()
     if args.geometry:
         geometry()
         return
     for px in args.px:
-        rows = visibility(px, args.device)
-        print(f"{px}x{px}, 25 benchmark tosses, {len(rows)} flight steps (far clip {CatchEnvCfg().depth_far} m):")
+        rows = visibility(px, args.device, args.aim)
+        print(f"{px}x{px}, camera aimed at {tuple(args.aim)} m, 25 benchmark tosses, {len(rows)} flight steps (far "
+              f"clip {CatchEnvCfg().depth_far} m):")
         table(rows, 0, DIST_BINS, "object-camera distance", "m")
         table(rows, 1, FLIGHT_BINS, "share of the flight", "")
 
