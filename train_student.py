@@ -47,6 +47,7 @@ from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, Checkpoin
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, dataclass_from_dict, gaussian_log_prob, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
+import scene
 from env import CatchEnvCfg
 from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
@@ -564,9 +565,22 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
             "env_steps": counters["env_steps"], "wall_s": counters["wall_s"], "last": rows[-1] if rows else {}}
 
 
-def main(argv: list[str]):
+def config_from_argv(argv: list[str]) -> StudentCfg:
+    """The command line's config. With --resume, the saved run's config is the default and flags given now override
+    it, so a resumed student keeps its worlds, image size and camera aim unless told otherwise."""
     cfg = config_from_args(StudentCfg, argv, description=__doc__.split("\n")[0])
+    if not cfg.resume or cfg.export_onnx:
+        return cfg
+    saved = load_checkpoint(cfg.resume, "cpu", ("config",))["config"]
+    saved.pop("device", None)  # the machine that resumes picks its own
+    # students saved before the camera was levelled (2026-12-14) keep the aim they were trained with
+    saved.setdefault("depth_camera_target", scene.CAMERA_TARGET_FIRST)
+    return config_from_args(StudentCfg, argv, defaults=dataclass_from_dict(StudentCfg, saved))
+
+
+def main(argv: list[str]):
     try:
+        cfg = config_from_argv(argv)
         if cfg.export_onnx:
             if not cfg.checkpoint:
                 raise SystemExit("--export-onnx needs --checkpoint PATH (a student checkpoint)")

@@ -25,12 +25,14 @@ PLAIN_WORLDS=${PLAIN_WORLDS:-"1024 4096 8192"}  # the random-action benchmark's 
 TEACHER_MIN=${TEACHER_MIN:-13}  # the run's whole wall clock, env build included (30 device min in all)
 TEACHER_EXTRA=${TEACHER_EXTRA:-}  # more train_teacher.py flags
 TEACHER_RESUME=${TEACHER_RESUME:-}  # a run folder to continue (checkpoint.pt, progress.csv, config.json), e.g.
-#                                    runs/teacher_s6 (the sixth session's update 420; carried: runs/ is git-ignored);
+#                                    runs/teacher_s7 (the seventh session's update 651; carried: runs/ is git-ignored);
 #                                    TEACHER_MIN is then added
 #                                    to the wall clock it has already used
 ARM_AB_MIN=${ARM_AB_MIN:-0}  # >0: before the main teacher, two fresh teachers of this many minutes each, joint-space
 #                               then palm-space arm actions (--env.arm-action), each evaluated; 0: skip
 STUDENT_MIN=${STUDENT_MIN:-0}  # 0: no student this session
+STUDENT_RESUME=${STUDENT_RESUME:-}  # a student run folder to continue (checkpoint.pt, progress.csv), e.g. runs/student_s7
+#                                    (carried: runs/ is git-ignored); STUDENT_MIN is then added to the time it has used
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: docs/benchmarks.md, "What the student sees")
 EVAL_ENVS=${EVAL_ENVS:-512}
@@ -149,10 +151,18 @@ fi
 fi  # TEACHER_MIN
 
 if [ "$STUDENT_MIN" != 0 ]; then
-    log "student distillation: $STUDENT_WORLDS worlds, ${STUDENT_PX}x$STUDENT_PX depth, $STUDENT_MIN min"
-    run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py --name student \
-        --teacher checkpoints/teacher.pt --num-envs "$STUDENT_WORLDS" --max-minutes "$STUDENT_MIN" \
-        --depth-width "$STUDENT_PX" --depth-height "$STUDENT_PX"
+    if [ -n "$STUDENT_RESUME" ]; then log "student distillation: resuming $STUDENT_RESUME (its saved worlds and depth size), $STUDENT_MIN min"
+    else log "student distillation: $STUDENT_WORLDS worlds, ${STUDENT_PX}x$STUDENT_PX depth, $STUDENT_MIN min"; fi
+    if [ -n "$STUDENT_RESUME" ]; then  # the saved config keeps its worlds, resolution and teacher
+        mkdir -p runs/student && cp "$ORIG/$STUDENT_RESUME"/{checkpoint.pt,progress.csv} runs/student/
+        used_min=$(python3 -c "import csv; print(float(list(csv.DictReader(open('runs/student/progress.csv')))[-1]['wall_s']) / 60)")
+        run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py \
+            --resume runs/student/checkpoint.pt --max-minutes "$(python3 -c "print($used_min + $STUDENT_MIN)")"
+    else
+        run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py --name student \
+            --teacher checkpoints/teacher.pt --num-envs "$STUDENT_WORLDS" --max-minutes "$STUDENT_MIN" \
+            --depth-width "$STUDENT_PX" --depth-height "$STUDENT_PX"
+    fi
     cp runs/student/checkpoint.pt "$JOB/student.pt" 2>/dev/null
     log "student evaluation: training objects"
     run timeout 240 python3 evaluate.py --policy student --checkpoint runs/student/checkpoint.pt \

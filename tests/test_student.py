@@ -390,8 +390,16 @@ def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path):
     saved = load_checkpoint(first["checkpoint"])
     assert saved["ppo_started_at"] == 1 and {"critic", "critic_optimizer"} <= set(saved)
     assert saved["config"]["gamma"] == 0.98 and saved["config"]["reward_scale"] == 0.02  # None -> the teacher's
-    second = ts.train(dataclasses.replace(cfg, max_updates=3, resume=first["checkpoint"]), env=env, teacher=teacher,
-                      teacher_payload=payload)
+    # the command line of a resume: the saved run's settings are the defaults, flags given now override them
+    resumed_cfg = ts.config_from_argv(["--resume", first["checkpoint"], "--max-updates", "3"])
+    assert (resumed_cfg.num_envs, resumed_cfg.depth_width, resumed_cfg.seq_len, resumed_cfg.max_updates) == (2, 16, 2, 3)
+    assert resumed_cfg.net == TINY_STUDENT and resumed_cfg.ppo_coef == 0.5 and resumed_cfg.device is None
+    assert resumed_cfg.depth_camera_target == tuple(saved["config"]["depth_camera_target"])
+    old = dict(saved, config={k: v for k, v in saved["config"].items() if k != "depth_camera_target"})
+    save_checkpoint(str(tmp_path / "old.pt"), old)  # a student saved before the camera was levelled
+    import scene
+    assert ts.config_from_argv(["--resume", str(tmp_path / "old.pt")]).depth_camera_target == scene.CAMERA_TARGET_FIRST
+    second = ts.train(dataclasses.replace(resumed_cfg, device="cpu"), env=env, teacher=teacher, teacher_payload=payload)
     assert second["update"] == 3
     with open(os.path.join(first["run_dir"], "progress.csv"), newline="") as f:
         rows = list(csv.DictReader(f))
