@@ -145,6 +145,9 @@ class CatchEnvCfg:
     nconmax: int = 48  # contacts per world
     solver_iterations: int = 20
     ls_iterations: int = 15
+    # collision detection every this many substeps (1: before each); speculative contacts widen the gap to match,
+    # up to scene.Physics's 5 cm cap (9 m/s x 2 x 2.5 ms = 4.5 cm). A throughput lever, not yet measured on the GPU
+    collide_every: int = 1
     # --- depth camera (student phase): off by default; rendered only when on
     depth: bool = False  # render a depth image per world at every step into obs["depth"]
     depth_width: int = 64  # px
@@ -178,8 +181,11 @@ class CatchEnvCfg:
         for name in ("physics_dt", "episode_s", "hold_s", "hold_radius", "max_range"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"CatchEnvCfg.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.substeps < 1 or self.refresh_every < 1:
-            raise ValueError("CatchEnvCfg.substeps and refresh_every must be >= 1")
+        if self.substeps < 1 or self.refresh_every < 1 or self.collide_every < 1:
+            raise ValueError("CatchEnvCfg.substeps, refresh_every and collide_every must be >= 1")
+        if self.collide_every * self.physics_dt * 9.0 > 0.05:  # the fastest throw must stay inside the speculative gap
+            raise ValueError(f"CatchEnvCfg.collide_every x physics_dt = {self.collide_every * self.physics_dt} s lets a "
+                             "9 m/s throw move more than the 5 cm speculative-contact gap between collision passes")
         if not 0.0 <= self.overhand_share <= 1.0:
             raise ValueError(f"CatchEnvCfg.overhand_share must be in [0, 1], got {self.overhand_share!r}")
         if self.overhand_pose not in ("palm_forward", "palm_down"):
@@ -269,7 +275,8 @@ class CatchEnv:
         self.scene = scene.build_scene(N, objects, tuple(cfg.object_scales), base_dir=base_dir, device=self.wp_device)
         self.physics = scene.Physics(
             self.scene, dt=cfg.physics_dt, substeps=cfg.substeps, njmax=cfg.njmax, nconmax=cfg.nconmax,
-            iterations=cfg.solver_iterations, ls_iterations=cfg.ls_iterations, graph=True,
+            iterations=cfg.solver_iterations, ls_iterations=cfg.ls_iterations, collide_every=cfg.collide_every,
+            graph=True,
         )
         sc, model, ph = self.scene, self.scene.model, self.physics
         self.control_dt = cfg.physics_dt * cfg.substeps
@@ -1142,13 +1149,14 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
             env.physics.step()
         sync()
         physics_ms = 1000 * (time.perf_counter() - t_p) / 20
+        collide_ms = 1000 * env.physics.time_collision(20) / 20  # of physics_ms; the rest is the solver and sensor
         t_r = time.perf_counter()
         for _ in range(3):
             env._refresh(force=True)  # no world waits: the cost of the solver notification and forward kinematics
         sync()
         refresh_ms = 1000 * (time.perf_counter() - t_r) / 3
     env._join()
-    profile = {"physics_ms": round(physics_ms, 2), "refresh_ms": round(refresh_ms, 2),
+    profile = {"physics_ms": round(physics_ms, 2), "collide_ms": round(collide_ms, 2), "refresh_ms": round(refresh_ms, 2),
                "other_ms": round(1000 * elapsed / steps - physics_ms - refresh_ms / env.cfg.refresh_every, 2)}
     render = {}
     if env.cfg.depth:  # the camera alone: one batched ray-traced depth image per world per call

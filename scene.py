@@ -25,6 +25,7 @@ import argparse
 import math
 import os
 import sys
+import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
@@ -390,6 +391,26 @@ class Physics:
             wp.capture_launch(self.graph)
         else:
             self._simulate()
+
+    def _collide_passes(self):
+        for k in range(0, self.substeps, self.collide_every):
+            self.pipeline.collide(self.state_0, self.contacts, dt=self.dt * self.collide_every if self.speculative else None)
+
+    def time_collision(self, control_steps: int) -> float:
+        """Seconds that the collision passes of `control_steps` control steps take alone, from the current state
+        (the state does not move; the contacts end as the next step would find them). A profiling aid: what
+        share of `step()` is collision detection, the rest being the solver and the contact sensor."""
+        graph = None
+        if self.graph is not None:  # timed as the step runs them: captured, without per-launch host cost
+            with wp.ScopedCapture(device=self.model.device) as capture:
+                self._collide_passes()
+            graph = capture.graph
+        wp.synchronize_device(self.model.device)
+        t0 = time.perf_counter()
+        for _ in range(control_steps):
+            wp.capture_launch(graph) if graph is not None else self._collide_passes()
+        wp.synchronize_device(self.model.device)
+        return time.perf_counter() - t0
 
 
 def resolve_manifest(path: str) -> str:

@@ -8,7 +8,7 @@
 # committed teacher (in-hand contact load), eager vs captured refresh -> pick the faster; (2b) optional A/B of two
 # fresh teachers, joint-space vs palm-space arm actions (ARM_AB_MIN); (3) teacher training (TEACHER_MIN=0: none);
 # (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) the kernel cache packed for
-# the next session; (7) solver-setting benchmark; (8) random-action benchmark at 1024, 4096 and 8192 worlds, and the
+# the next session; (7) physics-setting benchmark under the teacher; (8) random-action benchmark at 1024, 4096 and 8192 worlds, and the
 # eager refresh at the largest.
 # On a lent machine that can be taken back mid-run (it happened twice in the fifth session, and everything not yet
 # fetched was lost): start this in the background (setsid nohup ... &), then poll every ~90 s with a command that
@@ -183,8 +183,9 @@ if [ -n "$STUDENT_EVAL" ]; then
 fi
 
 if [ "$SOLVER_BENCH" = 1 ]; then
-    log "solver settings under the trained teacher: default, then 10 iterations / 8 line-search iterations"
-    for set in "" "--solver-iterations 10 --ls-iterations 8"; do
+    # (10 solver / 8 line-search iterations: measured in the seventh session, +3%, docs/benchmarks.md)
+    log "physics settings under the trained teacher: default, collision every 2nd substep, 6 substeps of 3.33 ms"
+    for set in "" "--collide-every 2" "--substeps 6 --physics-dt 0.0033333"; do
         env_bench 200 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $set
     done
 fi

@@ -40,3 +40,12 @@ def robot_physics():
 
     sc = scene.build_scene(2, primitive_objects(), (1.0,), device="cpu")
     return scene.Physics(sc, graph=True)
+
+
+@pytest.fixture(scope="session")
+def robot_physics_collide2():
+    """The same two worlds with collision detection every second substep (CatchEnvCfg.collide_every = 2)."""
+    import scene
+
+    sc = scene.build_scene(2, primitive_objects(), (1.0,), device="cpu")
+    return scene.Physics(sc, graph=True, collide_every=2)

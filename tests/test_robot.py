@@ -228,7 +228,9 @@ def test_ball_dropped_on_palm_comes_to_rest_in_it(robot_physics):
 
 
 @pytest.mark.parametrize("speed", [5.0, 9.0])  # 9 m/s: the fastest throw of the task
-def test_ball_thrown_at_the_palm_does_not_pass_through_it(robot_physics, speed):
+@pytest.mark.parametrize("physics", ["robot_physics", "robot_physics_collide2"])  # collision before every substep, every 2nd
+def test_ball_thrown_at_the_palm_does_not_pass_through_it(physics, speed, request):
+    robot_physics = request.getfixturevalue(physics)
     set_world(robot_physics, 0, ARM_PALM_UP, CUPPED, variant=0)
     run(robot_physics, 0.2)
     centre, normal = palm_frame(robot_physics, 0)
