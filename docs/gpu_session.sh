@@ -31,8 +31,9 @@ TEACHER_RESUME=${TEACHER_RESUME:-}  # a run folder to continue (checkpoint.pt, p
 ARM_AB_MIN=${ARM_AB_MIN:-0}  # >0: before the main teacher, two fresh teachers of this many minutes each, joint-space
 #                               then palm-space arm actions (--env.arm-action), each evaluated; 0: skip
 STUDENT_MIN=${STUDENT_MIN:-0}  # 0: no student this session
-STUDENT_RESUME=${STUDENT_RESUME:-}  # a student run folder to continue (checkpoint.pt, progress.csv), e.g. runs/student_s7
-#                                    (carried: runs/ is git-ignored); STUDENT_MIN is then added to the time it has used
+STUDENT_RESUME=${STUDENT_RESUME:-}  # a student to continue: a run folder (checkpoint.pt, progress.csv) or a checkpoint
+#                                    file, e.g. checkpoints/student.pt (committed, with its optimiser: nothing to carry;
+#                                    its log continues from docs/student_progress.csv); STUDENT_MIN is added to its time
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: docs/benchmarks.md, "What the student sees")
 EVAL_ENVS=${EVAL_ENVS:-512}
@@ -154,8 +155,11 @@ if [ "$STUDENT_MIN" != 0 ]; then
     if [ -n "$STUDENT_RESUME" ]; then log "student distillation: resuming $STUDENT_RESUME (its saved worlds and depth size), $STUDENT_MIN min"
     else log "student distillation: $STUDENT_WORLDS worlds, ${STUDENT_PX}x$STUDENT_PX depth, $STUDENT_MIN min"; fi
     if [ -n "$STUDENT_RESUME" ]; then  # the saved config keeps its worlds, resolution and teacher
-        mkdir -p runs/student && cp "$ORIG/$STUDENT_RESUME"/{checkpoint.pt,progress.csv} runs/student/
-        used_min=$(python3 -c "import csv; print(float(list(csv.DictReader(open('runs/student/progress.csv')))[-1]['wall_s']) / 60)")
+        mkdir -p runs/student
+        if [ -d "$ORIG/$STUDENT_RESUME" ]; then cp "$ORIG/$STUDENT_RESUME"/{checkpoint.pt,progress.csv} runs/student/
+        else cp "$ORIG/$STUDENT_RESUME" runs/student/checkpoint.pt
+            [ "$STUDENT_RESUME" = checkpoints/student.pt ] && cp docs/student_progress.csv runs/student/progress.csv; fi
+        used_min=$(python3 -c "from models import load_checkpoint; print(load_checkpoint('runs/student/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60)")
         run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py \
             --resume runs/student/checkpoint.pt --max-minutes "$(python3 -c "print($used_min + $STUDENT_MIN)")"
     else
