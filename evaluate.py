@@ -765,7 +765,7 @@ def make_plots(res: dict, out_dir: str) -> list[str]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     # failure taxonomy: outcome shares per object, stacked, plus all objects
-    counts = res["_per_object_outcomes"]
+    counts = res["per_object_outcomes"]
     labels = ["all"] + names
     classes = ("success",) + FAILURE_CLASSES
     colours = {"success": "tab:green", "missed": "tab:gray", "ricochet": "tab:orange", "slipped": "tab:red",
@@ -823,7 +823,8 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
                                    viewer=viewer, progress=progress)
     res = summarise(records, env.object_names, env.cfg.object_scales, env.hold_steps)
     outcome = res["_outcome"]
-    res["_per_object_outcomes"] = {
+    # saved in results.json too, so that every plot can be redrawn from it (make_plots(json.load(f), out_dir))
+    res["per_object_outcomes"] = {
         name: {c: int(((records["object"] == i) & (outcome == c)).sum()) for c in ("success",) + FAILURE_CLASSES}
         for i, name in enumerate(env.object_names)}
     res["_records"] = records

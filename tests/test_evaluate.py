@@ -210,6 +210,11 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
     for name in ("success_vs_speed.png", "success_per_object.png", "failures.png"):
         assert (tmp_path / "train" / name).stat().st_size > 5000, name
     assert len(paths) == 5
+    # every plot can be redrawn from results.json alone (a GPU run may bring back only the JSON)
+    os.makedirs(tmp_path / "replot")
+    redrawn = ev.make_plots(written, str(tmp_path / "replot"))
+    assert [os.path.basename(p) for p in redrawn] == ["success_vs_speed.png", "success_per_object.png", "failures.png"]
+    assert written["per_object_outcomes"] == res["per_object_outcomes"]
 
 
 def test_wilson_interval():
