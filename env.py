@@ -148,6 +148,8 @@ class CatchEnvCfg:
     # collision detection every this many substeps (1: before each); speculative contacts widen the gap to match,
     # up to scene.Physics's 5 cm cap (9 m/s x 2 x 2.5 ms = 4.5 cm). A throughput lever, not yet measured on the GPU
     collide_every: int = 1
+    # friction cone of the MuJoCo solver; "pyramidal" is a throughput lever to measure (more rows, simpler Hessian)
+    solver_cone: str = "elliptic"
     # --- depth camera (student phase): off by default; rendered only when on
     depth: bool = False  # render a depth image per world at every step into obs["depth"]
     depth_width: int = 64  # px
@@ -183,6 +185,8 @@ class CatchEnvCfg:
                 raise ValueError(f"CatchEnvCfg.{name} must be > 0, got {getattr(self, name)!r}")
         if self.substeps < 1 or self.refresh_every < 1 or self.collide_every < 1:
             raise ValueError("CatchEnvCfg.substeps, refresh_every and collide_every must be >= 1")
+        if self.solver_cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"CatchEnvCfg.solver_cone must be 'elliptic' or 'pyramidal', got {self.solver_cone!r}")
         if self.collide_every * self.physics_dt * 9.0 > 0.05:  # the fastest throw must stay inside the speculative gap
             raise ValueError(f"CatchEnvCfg.collide_every x physics_dt = {self.collide_every * self.physics_dt} s lets a "
                              "9 m/s throw move more than the 5 cm speculative-contact gap between collision passes")
@@ -276,6 +280,7 @@ class CatchEnv:
         self.physics = scene.Physics(
             self.scene, dt=cfg.physics_dt, substeps=cfg.substeps, njmax=cfg.njmax, nconmax=cfg.nconmax,
             iterations=cfg.solver_iterations, ls_iterations=cfg.ls_iterations, collide_every=cfg.collide_every,
+            cone=cfg.solver_cone,
             graph=True,
         )
         sc, model, ph = self.scene, self.scene.model, self.physics
