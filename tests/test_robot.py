@@ -225,6 +225,10 @@ def test_ball_dropped_on_palm_comes_to_rest_in_it(robot_physics):
     assert BALL_RADIUS - 0.006 < height < BALL_RADIUS + 0.01, height  # resting on the palm, not in it
     speed = np.linalg.norm(robot_physics.state_0.body_qd.numpy()[robot_physics.scene.body["object"]][:3])
     assert speed < 0.05, speed
+    # at rest, the contact sensor reads the ball's weight, all of it from the robot's shapes, none from the floor
+    forces = robot_physics.sensor.force_matrix.numpy().reshape(robot_physics.scene.num_worlds, -1, 3)[0]
+    assert np.allclose(forces[0], 0.0)
+    np.testing.assert_allclose(forces[1:].sum(0) @ normal, 0.1 * 9.81, rtol=0.03)
 
 
 @pytest.mark.parametrize("speed", [5.0, 9.0])  # 9 m/s: the fastest throw of the task
