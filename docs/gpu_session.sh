@@ -34,6 +34,7 @@ STUDENT_MIN=${STUDENT_MIN:-0}  # 0: no student this session
 STUDENT_RESUME=${STUDENT_RESUME:-}  # a student to continue: a run folder (checkpoint.pt, progress.csv) or a checkpoint
 #                                    file, e.g. checkpoints/student.pt (committed, with its optimiser: nothing to carry;
 #                                    its log continues from docs/student_progress.csv); STUDENT_MIN is added to its time
+STUDENT_WORLDS_GIVEN=${STUDENT_WORLDS:+1}  # a resumed student keeps its saved world count unless STUDENT_WORLDS is set
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: docs/benchmarks.md, "What the student sees")
 EVAL_ENVS=${EVAL_ENVS:-512}
@@ -152,17 +153,18 @@ fi
 fi  # TEACHER_MIN
 
 if [ "$STUDENT_MIN" != 0 ]; then
-    if [ -n "$STUDENT_RESUME" ]; then log "student distillation: resuming $STUDENT_RESUME (its saved worlds and depth size), $STUDENT_MIN min"
-    else log "student distillation: $STUDENT_WORLDS worlds, ${STUDENT_PX}x$STUDENT_PX depth, $STUDENT_MIN min"; fi
-    if [ -n "$STUDENT_RESUME" ]; then  # the saved config keeps its worlds, resolution and teacher
+    if [ -n "$STUDENT_RESUME" ]; then  # the saved config keeps its resolution, teacher and (unless given) worlds
+        log "student distillation: resuming $STUDENT_RESUME (its saved depth size; worlds: $([ -n "$STUDENT_WORLDS_GIVEN" ] && echo "$STUDENT_WORLDS" || echo saved)), $STUDENT_MIN min"
         mkdir -p runs/student
         if [ -d "$ORIG/$STUDENT_RESUME" ]; then cp "$ORIG/$STUDENT_RESUME"/{checkpoint.pt,progress.csv} runs/student/
         else cp "$ORIG/$STUDENT_RESUME" runs/student/checkpoint.pt
             [ "$STUDENT_RESUME" = checkpoints/student.pt ] && cp docs/student_progress.csv runs/student/progress.csv; fi
         used_min=$(python3 -c "from models import load_checkpoint; print(load_checkpoint('runs/student/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60)")
         run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py \
-            --resume runs/student/checkpoint.pt --max-minutes "$(python3 -c "print($used_min + $STUDENT_MIN)")"
+            --resume runs/student/checkpoint.pt --max-minutes "$(python3 -c "print($used_min + $STUDENT_MIN)")" \
+            ${STUDENT_WORLDS_GIVEN:+--num-envs $STUDENT_WORLDS}
     else
+        log "student distillation: $STUDENT_WORLDS worlds, ${STUDENT_PX}x$STUDENT_PX depth, $STUDENT_MIN min"
         run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py --name student \
             --teacher checkpoints/teacher.pt --num-envs "$STUDENT_WORLDS" --max-minutes "$STUDENT_MIN" \
             --depth-width "$STUDENT_PX" --depth-height "$STUDENT_PX"
