@@ -509,6 +509,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
         save_checkpoint(ckpt_path, make_checkpoint(cfg, student, optimizer, env, gen, counters, critic,
                                                    critic_optimizer))
 
+    sync = torch.cuda.synchronize if str(cfg.device).startswith("cuda") else (lambda: None)
     try:
         # rank 0's clock decides for all ranks, so they leave the loop together
         while broadcast_object((cfg.max_updates is None or counters["update"] < cfg.max_updates) and
@@ -523,8 +524,12 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
                     bar.write(f"PPO term on from update {counters['update'] + 1} (imitation loss running mean "
                               f"{counters['imitation_ema']})")
             cursor, roll = collect(env, student, teacher, buf, cursor, cfg, critic)
+            sync()  # once per update, so that the log can split the time between collecting and learning
+            t1 = time.time()
             roll = {k: all_reduce_sum_(v) for k, v in roll.items()}  # global success rate
             stats = update(student, optimizer, buf, teacher_std, cfg, gen, critic, critic_optimizer, ppo_active)
+            sync()
+            t2 = time.time()
             # after the gradient steps, so the update saw the same normalisation the rollout acted with
             student.proprio_normalizer.update(buf["proprio"])
             ema = counters["imitation_ema"]
@@ -539,7 +544,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
             episodes = float(roll["episodes"])
             row = {"update": counters["update"], "env_steps": counters["env_steps"], "wall_s": counters["wall_s"],
                    "success_rate": float(roll["success"]) / episodes if episodes else math.nan,
-                   "perf/env_steps_per_s": T * N * world / (time.time() - t0), "lr": optimizer.param_groups[0]["lr"], **stats}
+                   "perf/env_steps_per_s": T * N * world / (time.time() - t0), "perf/collect_s": t1 - t0,
+                   "perf/learn_s": t2 - t1, "lr": optimizer.param_groups[0]["lr"], **stats}
             rows.append(row)
             if not main_rank:
                 continue

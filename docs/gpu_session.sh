@@ -36,6 +36,7 @@ STUDENT_RESUME=${STUDENT_RESUME:-}  # a student to continue: a run folder (check
 #                                    its log continues from docs/student_progress.csv); STUDENT_MIN is added to its time
 STUDENT_WORLDS_GIVEN=${STUDENT_WORLDS:+1}  # a resumed student keeps its saved world count unless STUDENT_WORLDS is set
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
+STUDENT_EXTRA=${STUDENT_EXTRA:-}  # more train_student.py flags, e.g. "--epochs 2 --num-minibatches 8" (a resume too)
 STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: docs/benchmarks.md, "What the student sees")
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
@@ -162,12 +163,12 @@ if [ "$STUDENT_MIN" != 0 ]; then
         used_min=$(python3 -c "from models import load_checkpoint; print(load_checkpoint('runs/student/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60)")
         run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py \
             --resume runs/student/checkpoint.pt --max-minutes "$(python3 -c "print($used_min + $STUDENT_MIN)")" \
-            ${STUDENT_WORLDS_GIVEN:+--num-envs $STUDENT_WORLDS}
+            ${STUDENT_WORLDS_GIVEN:+--num-envs $STUDENT_WORLDS} $STUDENT_EXTRA
     else
         log "student distillation: $STUDENT_WORLDS worlds, ${STUDENT_PX}x$STUDENT_PX depth, $STUDENT_MIN min"
         run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py --name student \
             --teacher checkpoints/teacher.pt --num-envs "$STUDENT_WORLDS" --max-minutes "$STUDENT_MIN" \
-            --depth-width "$STUDENT_PX" --depth-height "$STUDENT_PX"
+            --depth-width "$STUDENT_PX" --depth-height "$STUDENT_PX" $STUDENT_EXTRA
     fi
     cp runs/student/checkpoint.pt "$JOB/student.pt" 2>/dev/null
     log "student evaluation: training objects"
