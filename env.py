@@ -1134,6 +1134,23 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
         obs, _, starts, _ = env.step(policy(obs, env, starts))
     if env.device.type == "cuda":
         torch.cuda.synchronize()
+    # the physics graph timed inside the run too (CUDA events on the env's stream: no sync per step), since the
+    # physics of settled worlds, timed apart after the run, reads as little as half of it under a catching policy
+    physics_spans, untimed_physics_step = [], env.physics.step
+
+    def timed_physics_step():
+        if env.device.type == "cuda":
+            span = (torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True))
+            span[0].record()
+            untimed_physics_step()
+            span[1].record()
+            physics_spans.append(span)
+        else:  # Warp's CPU launches return when done
+            t = time.perf_counter()
+            untimed_physics_step()
+            physics_spans.append(1000 * (time.perf_counter() - t))
+
+    env.physics.step = timed_physics_step
     t0 = time.perf_counter()
     done_acc = torch.zeros((), device=env.device)
     for _ in range(steps):
@@ -1143,6 +1160,9 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     if env.device.type == "cuda":
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - t0
+    env.physics.step = untimed_physics_step
+    physics_in_run_ms = (sum(a.elapsed_time(b) for a, b in physics_spans) if env.device.type == "cuda"
+                         else sum(physics_spans)) / steps
     # where the step's time goes: the graph-captured physics alone, and one object refresh (paid every refresh_every
     # steps by the worlds' batched resets); the rest of ms_per_step is actions, observations, rewards and resets.
     # other_ms assumes a refresh every refresh_every steps, as at thousands of worlds, where some world always waits;
@@ -1161,8 +1181,11 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
         sync()
         refresh_ms = 1000 * (time.perf_counter() - t_r) / 3
     env._join()
-    profile = {"physics_ms": round(physics_ms, 2), "collide_ms": round(collide_ms, 2), "refresh_ms": round(refresh_ms, 2),
-               "other_ms": round(1000 * elapsed / steps - physics_ms - refresh_ms / env.cfg.refresh_every, 2)}
+    # physics_ms: after the run, apart; physics_in_run_ms: the same graph during the timed steps (other_ms uses it;
+    # before 2026-12-14 other_ms used physics_ms)
+    profile = {"physics_ms": round(physics_ms, 2), "physics_in_run_ms": round(physics_in_run_ms, 2),
+               "collide_ms": round(collide_ms, 2), "refresh_ms": round(refresh_ms, 2),
+               "other_ms": round(1000 * elapsed / steps - physics_in_run_ms - refresh_ms / env.cfg.refresh_every, 2)}
     render = {}
     if env.cfg.depth:  # the camera alone: one batched ray-traced depth image per world per call
         renders = max(5, steps // 4)
