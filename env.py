@@ -1102,10 +1102,12 @@ def make_benchmark_tosses(path: str = BENCHMARK_TOSSES, count: int = 25, seed: i
 # benchmark
 # ----------------------------------------------------------------------------------------------
 def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | None = None,
-              policy_path: str | None = None) -> dict:
+              policy_path: str | None = None, kernel_steps: int = 0) -> dict:
     """env-steps/s of CatchEnv.step with uniformly random actions, contacts on. policy_path: a teacher checkpoint
     acts instead (its deterministic actions, inference included in the time): a policy that catches keeps objects
-    in the hand, and in-hand contacts cost the solver more than random flailing does."""
+    in the hand, and in-hand contacts cost the solver more than random flailing does. kernel_steps > 0 (CUDA): after
+    the timed run, that many more steps with the physics launched kernel by kernel (not as a graph) under Warp's
+    activity timing; "top_kernels" lists the Warp kernels with the most GPU time, in ms per control step."""
     import gc
     gc.collect()  # the previous size's env (reference cycles) must not count in this one's memory
     if torch.cuda.is_available():
@@ -1195,6 +1197,8 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
         sync()
         render_s = time.perf_counter() - t_r
         render = {"depth_frames_per_s": round(renders * num_envs / render_s), "ms_per_render": round(1000 * render_s / renders, 2)}
+    kernels = {"top_kernels": profile_kernels(env, policy, obs, starts, kernel_steps)} \
+        if kernel_steps > 0 and env.device.type == "cuda" else {}
     mem = torch.cuda.max_memory_allocated() / 2**30 if env.device.type == "cuda" else float("nan")
     free, total = torch.cuda.mem_get_info() if env.device.type == "cuda" else (0, 0)
     return {"worlds": num_envs, "env_steps_per_s": round(steps * num_envs / elapsed), "ms_per_step": round(1000 * elapsed / steps, 2),
@@ -1202,7 +1206,27 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
             "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps,
             # at the end of the run: the collision pipeline's contacts, speculative ones included
             "contacts_per_world": round(int(env.physics.contacts.rigid_contact_count.numpy()[0]) / num_envs, 2),
-            **profile, **render}
+            **profile, **render, **kernels}
+
+
+def profile_kernels(env: CatchEnv, policy, obs: dict, starts: torch.Tensor, steps: int, top: int = 20) -> dict:
+    """GPU time per Warp kernel over `steps` control steps, ms per step, the `top` largest: where the physics
+    spends its time. The physics runs uncaptured meanwhile, so that each launch is timed (its convergence loops
+    may then run differently from the graph's: compare shares, not totals, with the captured step)."""
+    graph, env.physics.graph = env.physics.graph, None
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    try:
+        for _ in range(steps):
+            obs, _, starts, _ = env.step(policy(obs, env, starts))
+    finally:
+        results = wp.timing_end()
+        env.physics.graph = graph
+    per_kernel: dict[str, float] = {}
+    for r in results:
+        per_kernel[r.name] = per_kernel.get(r.name, 0.0) + r.elapsed
+    ranked = sorted(per_kernel.items(), key=lambda kv: -kv[1])
+    return {"total_ms": round(sum(per_kernel.values()) / steps, 3), "launches": round(len(results) / steps),
+            **{name: round(ms / steps, 3) for name, ms in ranked[:top]}}
 
 
 def depth_strip(path: str, px: int = 64, frames: int = 8, toss: int = 21, device: str = "cpu") -> None:
@@ -1262,6 +1286,9 @@ def main():
     parser.add_argument("--policy", metavar="CKPT", help="with --bench: a teacher checkpoint acts instead of random "
                         "actions (realistic in-hand contact load; inference included)")
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--kernel-profile", type=int, default=0, metavar="STEPS",
+                        help="with --bench on CUDA: time every Warp kernel over this many extra steps, uncaptured, and "
+                             "report the largest (top_kernels, ms per step)")
     parser.add_argument("--make-benchmark-tosses", action="store_true")
     parser.add_argument("--depth-strip", metavar="PNG", help="write a strip of the student's depth images to PNG")
     args, env_flags = parser.parse_known_args()
@@ -1273,13 +1300,15 @@ def main():
     if args.depth_strip:
         depth_strip(args.depth_strip, device=args.device)
         print("wrote", args.depth_strip)
+    if args.kernel_profile and not str(args.device).startswith("cuda"):
+        parser.error("--kernel-profile needs a CUDA device (Warp's activity timing)")
     if args.bench:
         defaults = CatchEnvCfg()
         changed = {f.name: getattr(base, f.name) for f in dataclasses.fields(base)
                    if getattr(base, f.name) != getattr(defaults, f.name)}  # labels the output lines
         extra_out = {**changed, "policy": args.policy} if args.policy else changed
         for n in [] if args.skip_plain else args.worlds:
-            result = benchmark(n, args.device, args.steps, base, policy_path=args.policy)
+            result = benchmark(n, args.device, args.steps, base, policy_path=args.policy, kernel_steps=args.kernel_profile)
             print(json.dumps({**extra_out, **result}), flush=True)
         for px in args.depth:
             for n in args.worlds:

@@ -192,7 +192,8 @@ fi
 if [ "$SOLVER_BENCH" = 1 ]; then
     # (10 solver / 8 line-search iterations: measured in the seventh session, +3%, docs/benchmarks.md)
     log "physics settings under the trained teacher: default, collision every 2nd substep, 6 substeps of 3.33 ms, pyramidal cones"
-    for set in "" "--collide-every 2" "--substeps 6 --physics-dt 0.0033333" "--solver-cone pyramidal"; do
+    # the default also times every Warp kernel over 10 uncaptured steps afterwards (top_kernels: where physics goes)
+    for set in "--kernel-profile 10" "--collide-every 2" "--substeps 6 --physics-dt 0.0033333" "--solver-cone pyramidal"; do
         env_bench 200 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $set
     done
 fi
