@@ -312,6 +312,9 @@ RECORD_FIELDS = {
     "in_hand": torch.bool, "in_hand_entries": torch.long, "bounced": torch.bool, "held_max": torch.long,
     "fc_first": torch.float32, "fc_max": torch.float32, "min_dist": torch.float32, "length": torch.float32,
     "blowup": torch.bool, "reach": torch.float32, "flight": torch.float32,
+    # the first touch: the object's speed relative to the palm centre just before it (m/s), the palm centre's own
+    # speed then (m/s), and whether only outer shapes (palm back, adapter, arm links) felt it; NaN / False untouched
+    "impact_speed": torch.float32, "palm_speed_at_touch": torch.float32, "first_touch_outer": torch.bool,
 }
 
 
@@ -341,7 +344,9 @@ class EpisodeTracker:
                       "phases": z(torch.long), "in_hand": z(torch.bool), "in_hand_now": z(torch.bool),
                       "in_hand_entries": z(torch.long), "bounced": z(torch.bool), "held_max": z(torch.long),
                       "fc_first": z(), "fc_max": z(), "min_dist": z(), "prev_dist": z(), "dist_valid": z(torch.bool),
-                      "prev_vel": torch.zeros(N, 3, device=dev), "vel_valid": z(torch.bool), "reach": z(), "flight": z()}
+                      "prev_vel": torch.zeros(N, 3, device=dev), "vel_valid": z(torch.bool), "reach": z(), "flight": z(),
+                      "impact_speed": z(), "palm_speed_at_touch": z(), "first_touch_outer": z(torch.bool),
+                      "prev_palm": torch.zeros(N, 3, device=dev)}
         self.prev_waiting = env.waiting.clone()
 
     # -- episode starts --
@@ -351,9 +356,10 @@ class EpisodeTracker:
         palm_pos = env.frames()[0]  # still the start pose: the throw has only just left
         fresh = {"counted": self.accepting, "speed": env.toss_vel.norm(dim=-1), "fc_first": math.nan,
                  "fc_max": 0.0, "min_dist": math.inf, "reach": (env.toss_target - palm_pos).norm(dim=-1),
-                 "flight": env._flight_time(env.toss_start, env.toss_vel, env.toss_target)}
+                 "flight": env._flight_time(env.toss_start, env.toss_vel, env.toss_target),
+                 "impact_speed": math.nan, "palm_speed_at_touch": math.nan}
         for k, v in s.items():
-            if k in ("prev_vel", "vel_valid"):
+            if k in ("prev_vel", "vel_valid", "prev_palm"):
                 continue  # set in observe(), after the launch
             s[k] = torch.where(worlds, torch.as_tensor(fresh.get(k, 0), dtype=v.dtype, device=self.dev), v)
 
@@ -364,6 +370,7 @@ class EpisodeTracker:
         self.launched(~env.waiting)
         s["prev_vel"] = env.qd[:, 22:25].clone()
         s["vel_valid"] = ~env.waiting
+        s["prev_palm"] = env.frames()[0].clone()
 
     # -- every step --
     def observe(self, obs: dict, actions: torch.Tensor, done: torch.Tensor, info: dict) -> None:
@@ -377,16 +384,25 @@ class EpisodeTracker:
         # only from worlds still in their episode (the ending step's contact forces still count)
         geo = live & ~done
         force = env.contact_force.norm(dim=-1)  # (N, cols): column 0 is the floor, the rest robot shapes
-        touch = (force[:, env.inner_cols] > TOUCH_FORCE).any(-1) | (force[:, env.outer_cols] > TOUCH_FORCE).any(-1)
+        inner_touch = (force[:, env.inner_cols] > TOUCH_FORCE).any(-1)
+        outer_touch = (force[:, env.outer_cols] > TOUCH_FORCE).any(-1)
+        touch = inner_touch | outer_touch
         # the sensor reports the last substep only: a touch in an earlier substep shows as a velocity change other
         # than gravity's (free flight has no other force; a floor contact ends the episode in that step)
         vel = env.qd[:, 22:25]
         kick = (vel - s["prev_vel"] - env.gravity * env.control_dt).norm(dim=-1)
         touch = live & (touch | (geo & s["vel_valid"] & (kick > KICK_SPEED)))
         s["phases"] += (touch & ~s["touching"]).long()
+        palm_pos, palm_normal, tip_pos, obj_pos, _, _ = env.frames()
+        # the first touch, measured over this step: the object's velocity before it, the palm's mean velocity in it
+        first_touch = touch & ~s["touched"]
+        palm_vel = (palm_pos - s["prev_palm"]) / env.control_dt
+        measured = first_touch & s["vel_valid"]
+        s["impact_speed"] = torch.where(measured, (s["prev_vel"] - palm_vel).norm(dim=-1), s["impact_speed"])
+        s["palm_speed_at_touch"] = torch.where(measured, palm_vel.norm(dim=-1), s["palm_speed_at_touch"])
+        s["first_touch_outer"] |= first_touch & outer_touch & ~inner_touch
         s["touched"] |= touch
         s["touching"] = touch
-        palm_pos, palm_normal, tip_pos, obj_pos, _, _ = env.frames()
         dist = (obj_pos - palm_pos).norm(dim=-1)
         in_hand = geo & (dist < cfg.hold_radius)
         s["in_hand_entries"] += (in_hand & ~s["in_hand_now"]).long()
@@ -412,6 +428,7 @@ class EpisodeTracker:
         self.launched(launched)
         s["prev_vel"] = vel.clone()  # after the launch: a thrown world's next step is measured from its throw
         s["vel_valid"] = geo | launched
+        s["prev_palm"] = palm_pos  # read after the step's resets: a new episode's is its start pose
         self.prev_waiting = env.waiting.clone()
 
     def _write(self, rec: torch.Tensor, info: dict) -> None:
@@ -425,7 +442,8 @@ class EpisodeTracker:
                   "length": info["episode"]["length"],
                   # per-world physics blow-ups, where the env reports them (it counts them in info["blowups"])
                   "blowup": info.get("blowup", torch.zeros_like(info["success"])),
-                  "reach": s["reach"], "flight": s["flight"]}
+                  "reach": s["reach"], "flight": s["flight"], "impact_speed": s["impact_speed"],
+                  "palm_speed_at_touch": s["palm_speed_at_touch"], "first_touch_outer": s["first_touch_outer"]}
         for k, v in values.items():
             self.buf[k].index_copy_(0, row, v.to(self.buf[k].dtype))
         self.count += rec.sum()
@@ -600,6 +618,17 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
         "max_in_hand_mean_successes": mean(records["fc_max"][success]),  # best score while in hand, caught tosses
         "episodes_in_hand": int(in_hand.sum()),
     }
+    # how the object met the hand, per outcome: a catch wants a slow approach relative to the palm, and the palm side
+    impact, palm_speed = records["impact_speed"], records["palm_speed_at_touch"]
+    measured = np.isfinite(impact)
+    res["first_touch"] = {}
+    for name in ("success",) + FAILURE_CLASSES:
+        m = (outcome == name) & measured
+        res["first_touch"][name] = {
+            "episodes": int(m.sum()),
+            "impact_speed_median": float(np.median(impact[m])) if m.any() else None,  # m/s, object relative to palm
+            "palm_speed_median": float(np.median(palm_speed[m])) if m.any() else None,  # m/s
+            "outer_only_share": float(records["first_touch_outer"][m].mean()) if m.any() else None}
     res["_outcome"] = outcome  # per-record classes, for the benchmark table (removed before writing)
     return res
 
@@ -673,6 +702,17 @@ def write_markdown(res: dict, path: str) -> None:
         lines.append(f"| {name} | {f[name]['count']} | {_share(f[name]['share'], f[name]['ci95'])} |")
     lines.extend(["", f"Of the ricochets, {f['ricochet']['bounced_away']} bounced away (> {BOUNCE_SPEED} m/s from the "
                   f"palm beyond {BOUNCE_DIST} m); the rest were knocked aside or down."])
+    if "first_touch" in res:  # reports written before 2026-12-14 lack it
+        num = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
+        lines.extend(["", "## First touch", "",
+                      "The object's speed relative to the palm centre just before it first touches the robot, the palm "
+                      "centre's own speed then, and how often only outer shapes (palm back, adapter, arm links) felt that touch; "
+                      "medians over the episodes with a measured touch.", "",
+                      "| outcome | episodes | impact speed (m/s) | palm speed (m/s) | outer shapes only |",
+                      "|---|---:|---:|---:|---:|"])
+        for name, e in res["first_touch"].items():
+            lines.append(f"| {name} | {e['episodes']} | {num(e['impact_speed_median'], '.2f')} | "
+                         f"{num(e['palm_speed_median'], '.2f')} | {num(e['outer_only_share'], '.0%')} |")
     s = res["saves"]
     lines.extend(["", "## Saves", "", "| save | count | share of successes |", "|---|---:|---|"])
     for name, e in s.items():

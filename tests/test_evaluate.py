@@ -165,6 +165,10 @@ def test_scripted_baseline_catches_the_palm_lobs_from_delayed_observations(env, 
     outcome = ev.classify(rec, env.hold_steps)
     assert health["unfinished"] == 0
     assert outcome[2:].tolist() == ["success", "success"], outcome  # the two lobs into the palm
+    # they meet the still palm at their arrival speed: 1 m/s across, 2.76 m/s falling after the 0.45 s flight
+    arrival = math.hypot(1.0, 2.76)
+    assert rec["impact_speed"][2:] == pytest.approx([arrival, arrival], rel=0.08), rec["impact_speed"]  # 2.82 measured
+    assert (rec["palm_speed_at_touch"][2:] < 0.05).all() and not rec["first_touch_outer"][2:].any()
     rec_open, _ = ev.run_tosses(open_hand(env), env)
     assert not rec_open["success"][2:].any()  # an open hand lets them go
 
@@ -190,6 +194,9 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
     assert not rec["touched"][outcome == "missed"].any()
     assert rec["touched"][outcome == "ricochet"].all()
     assert not rec["in_hand"].any() and (rec["min_dist"] > env.cfg.hold_radius).all()
+    # a first touch is measured exactly when there was one
+    assert np.isfinite(rec["impact_speed"][rec["touched"]]).all() and np.isnan(rec["impact_speed"][~rec["touched"]]).all()
+    assert sum(e["episodes"] for e in res["first_touch"].values()) == int(rec["touched"].sum())
     assert (rec["speed"] >= env.cfg.speed[0] - 1e-3).all() and (rec["speed"] <= env.cfg.speed[1] + 1e-3).all()
     assert res["health"]["nonfinite_obs"] == res["health"]["nonfinite_actions"] == 0
     assert ev.self_test(res) == []
