@@ -315,6 +315,7 @@ RECORD_FIELDS = {
     # the first touch: the object's speed relative to the palm centre just before it (m/s), the palm centre's own
     # speed then (m/s), and whether only outer shapes (palm back, adapter, arm links) felt it; NaN / False untouched
     "impact_speed": torch.float32, "palm_speed_at_touch": torch.float32, "first_touch_outer": torch.bool,
+    "tips_palm_at_touch": torch.float32,  # m, mean fingertip pad to palm centre then: how closed the hand was
 }
 
 
@@ -346,6 +347,7 @@ class EpisodeTracker:
                       "fc_first": z(), "fc_max": z(), "min_dist": z(), "prev_dist": z(), "dist_valid": z(torch.bool),
                       "prev_vel": torch.zeros(N, 3, device=dev), "vel_valid": z(torch.bool), "reach": z(), "flight": z(),
                       "impact_speed": z(), "palm_speed_at_touch": z(), "first_touch_outer": z(torch.bool),
+                      "tips_palm_at_touch": z(),
                       "prev_palm": torch.zeros(N, 3, device=dev)}
         self.prev_waiting = env.waiting.clone()
 
@@ -357,7 +359,7 @@ class EpisodeTracker:
         fresh = {"counted": self.accepting, "speed": env.toss_vel.norm(dim=-1), "fc_first": math.nan,
                  "fc_max": 0.0, "min_dist": math.inf, "reach": (env.toss_target - palm_pos).norm(dim=-1),
                  "flight": env._flight_time(env.toss_start, env.toss_vel, env.toss_target),
-                 "impact_speed": math.nan, "palm_speed_at_touch": math.nan}
+                 "impact_speed": math.nan, "palm_speed_at_touch": math.nan, "tips_palm_at_touch": math.nan}
         for k, v in s.items():
             if k in ("prev_vel", "vel_valid", "prev_palm"):
                 continue  # set in observe(), after the launch
@@ -400,6 +402,8 @@ class EpisodeTracker:
         measured = first_touch & s["vel_valid"]
         s["impact_speed"] = torch.where(measured, (s["prev_vel"] - palm_vel).norm(dim=-1), s["impact_speed"])
         s["palm_speed_at_touch"] = torch.where(measured, palm_vel.norm(dim=-1), s["palm_speed_at_touch"])
+        tips_palm = (tip_pos - palm_pos.unsqueeze(1)).norm(dim=-1).mean(-1)
+        s["tips_palm_at_touch"] = torch.where(measured, tips_palm, s["tips_palm_at_touch"])
         s["first_touch_outer"] |= first_touch & outer_touch & ~inner_touch
         s["touched"] |= touch
         s["touching"] = touch
@@ -443,7 +447,8 @@ class EpisodeTracker:
                   # per-world physics blow-ups, where the env reports them (it counts them in info["blowups"])
                   "blowup": info.get("blowup", torch.zeros_like(info["success"])),
                   "reach": s["reach"], "flight": s["flight"], "impact_speed": s["impact_speed"],
-                  "palm_speed_at_touch": s["palm_speed_at_touch"], "first_touch_outer": s["first_touch_outer"]}
+                  "palm_speed_at_touch": s["palm_speed_at_touch"], "first_touch_outer": s["first_touch_outer"],
+                  "tips_palm_at_touch": s["tips_palm_at_touch"]}
         for k, v in values.items():
             self.buf[k].index_copy_(0, row, v.to(self.buf[k].dtype))
         self.count += rec.sum()
@@ -628,6 +633,7 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
             "episodes": int(m.sum()),
             "impact_speed_median": float(np.median(impact[m])) if m.any() else None,  # m/s, object relative to palm
             "palm_speed_median": float(np.median(palm_speed[m])) if m.any() else None,  # m/s
+            "tips_palm_median": float(np.median(records["tips_palm_at_touch"][m])) if m.any() else None,  # m
             "outer_only_share": float(records["first_touch_outer"][m].mean()) if m.any() else None}
     res["_outcome"] = outcome  # per-record classes, for the benchmark table (removed before writing)
     return res
@@ -706,13 +712,16 @@ def write_markdown(res: dict, path: str) -> None:
         num = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
         lines.extend(["", "## First touch", "",
                       "The object's speed relative to the palm centre just before it first touches the robot, the palm "
-                      "centre's own speed then, and how often only outer shapes (palm back, adapter, arm links) felt that touch; "
+                      "centre's own speed then, the mean fingertip-pad distance to the palm centre then (the hand's "
+                      "opening), and how often only outer shapes (palm back, adapter, arm links) felt that touch; "
                       "medians over the episodes with a measured touch.", "",
-                      "| outcome | episodes | impact speed (m/s) | palm speed (m/s) | outer shapes only |",
-                      "|---|---:|---:|---:|---:|"])
+                      "| outcome | episodes | impact speed (m/s) | palm speed (m/s) | fingertips to palm (cm) | "
+                      "outer shapes only |", "|---|---:|---:|---:|---:|---:|"])
         for name, e in res["first_touch"].items():
+            tips_cm = None if e.get("tips_palm_median") is None else 100 * e["tips_palm_median"]
             lines.append(f"| {name} | {e['episodes']} | {num(e['impact_speed_median'], '.2f')} | "
-                         f"{num(e['palm_speed_median'], '.2f')} | {num(e['outer_only_share'], '.0%')} |")
+                         f"{num(e['palm_speed_median'], '.2f')} | {num(tips_cm, '.1f')} | "
+                         f"{num(e['outer_only_share'], '.0%')} |")
     s = res["saves"]
     lines.extend(["", "## Saves", "", "| save | count | share of successes |", "|---|---:|---|"])
     for name, e in s.items():

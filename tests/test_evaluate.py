@@ -160,6 +160,8 @@ def test_obs_fields_read_back_what_the_env_holds(env):
 
 def test_scripted_baseline_catches_the_palm_lobs_from_delayed_observations(env, tmp_path):
     replay_tosses(env, tmp_path)
+    palm_pos, _, tip_pos, *_ = env.frames()  # the start pose, hand open
+    start_opening = (tip_pos - palm_pos.unsqueeze(1)).norm(dim=-1).mean(-1).cpu().numpy()
     assert env.obs_latency.min() >= 1  # the script must carry its view forward, not read the present
     rec, health = ev.run_tosses(ev.ScriptedCatcher(), env)
     outcome = ev.classify(rec, env.hold_steps)
@@ -169,6 +171,8 @@ def test_scripted_baseline_catches_the_palm_lobs_from_delayed_observations(env, 
     arrival = math.hypot(1.0, 2.76)
     assert rec["impact_speed"][2:] == pytest.approx([arrival, arrival], rel=0.08), rec["impact_speed"]  # 2.82 measured
     assert (rec["palm_speed_at_touch"][2:] < 0.05).all() and not rec["first_touch_outer"][2:].any()
+    # the script closes the hand only once the ball is near: at the touch it is still about as open as it started
+    assert (abs(rec["tips_palm_at_touch"][2:] - start_opening[2:]) < 0.03).all(), (rec["tips_palm_at_touch"], start_opening)
     rec_open, _ = ev.run_tosses(open_hand(env), env)
     assert not rec_open["success"][2:].any()  # an open hand lets them go
 
