@@ -316,6 +316,7 @@ RECORD_FIELDS = {
     # speed then (m/s), and whether only outer shapes (palm back, adapter, arm links) felt it; NaN / False untouched
     "impact_speed": torch.float32, "palm_speed_at_touch": torch.float32, "first_touch_outer": torch.bool,
     "tips_palm_at_touch": torch.float32,  # m, mean fingertip pad to palm centre then: how closed the hand was
+    "impact_angle": torch.float32,  # deg between that relative velocity and into-the-palm (-normal): 0 = head-on
 }
 
 
@@ -347,7 +348,7 @@ class EpisodeTracker:
                       "fc_first": z(), "fc_max": z(), "min_dist": z(), "prev_dist": z(), "dist_valid": z(torch.bool),
                       "prev_vel": torch.zeros(N, 3, device=dev), "vel_valid": z(torch.bool), "reach": z(), "flight": z(),
                       "impact_speed": z(), "palm_speed_at_touch": z(), "first_touch_outer": z(torch.bool),
-                      "tips_palm_at_touch": z(),
+                      "tips_palm_at_touch": z(), "impact_angle": z(),
                       "prev_palm": torch.zeros(N, 3, device=dev)}
         self.prev_waiting = env.waiting.clone()
 
@@ -359,7 +360,8 @@ class EpisodeTracker:
         fresh = {"counted": self.accepting, "speed": env.toss_vel.norm(dim=-1), "fc_first": math.nan,
                  "fc_max": 0.0, "min_dist": math.inf, "reach": (env.toss_target - palm_pos).norm(dim=-1),
                  "flight": env._flight_time(env.toss_start, env.toss_vel, env.toss_target),
-                 "impact_speed": math.nan, "palm_speed_at_touch": math.nan, "tips_palm_at_touch": math.nan}
+                 "impact_speed": math.nan, "palm_speed_at_touch": math.nan, "tips_palm_at_touch": math.nan,
+                 "impact_angle": math.nan}
         for k, v in s.items():
             if k in ("prev_vel", "vel_valid", "prev_palm"):
                 continue  # set in observe(), after the launch
@@ -400,7 +402,10 @@ class EpisodeTracker:
         first_touch = touch & ~s["touched"]
         palm_vel = (palm_pos - s["prev_palm"]) / env.control_dt
         measured = first_touch & s["vel_valid"]
-        s["impact_speed"] = torch.where(measured, (s["prev_vel"] - palm_vel).norm(dim=-1), s["impact_speed"])
+        rel_vel = s["prev_vel"] - palm_vel
+        s["impact_speed"] = torch.where(measured, rel_vel.norm(dim=-1), s["impact_speed"])
+        into_palm = -(rel_vel * palm_normal).sum(-1) / rel_vel.norm(dim=-1).clamp_min(1e-6)
+        s["impact_angle"] = torch.where(measured, torch.rad2deg(torch.acos(into_palm.clamp(-1.0, 1.0))), s["impact_angle"])
         s["palm_speed_at_touch"] = torch.where(measured, palm_vel.norm(dim=-1), s["palm_speed_at_touch"])
         tips_palm = (tip_pos - palm_pos.unsqueeze(1)).norm(dim=-1).mean(-1)
         s["tips_palm_at_touch"] = torch.where(measured, tips_palm, s["tips_palm_at_touch"])
@@ -448,7 +453,7 @@ class EpisodeTracker:
                   "blowup": info.get("blowup", torch.zeros_like(info["success"])),
                   "reach": s["reach"], "flight": s["flight"], "impact_speed": s["impact_speed"],
                   "palm_speed_at_touch": s["palm_speed_at_touch"], "first_touch_outer": s["first_touch_outer"],
-                  "tips_palm_at_touch": s["tips_palm_at_touch"]}
+                  "tips_palm_at_touch": s["tips_palm_at_touch"], "impact_angle": s["impact_angle"]}
         for k, v in values.items():
             self.buf[k].index_copy_(0, row, v.to(self.buf[k].dtype))
         self.count += rec.sum()
@@ -634,6 +639,7 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
             "impact_speed_median": float(np.median(impact[m])) if m.any() else None,  # m/s, object relative to palm
             "palm_speed_median": float(np.median(palm_speed[m])) if m.any() else None,  # m/s
             "tips_palm_median": float(np.median(records["tips_palm_at_touch"][m])) if m.any() else None,  # m
+            "impact_angle_median": float(np.median(records["impact_angle"][m])) if m.any() else None,  # deg
             "outer_only_share": float(records["first_touch_outer"][m].mean()) if m.any() else None}
     res["_outcome"] = outcome  # per-record classes, for the benchmark table (removed before writing)
     return res
@@ -712,15 +718,17 @@ def write_markdown(res: dict, path: str) -> None:
         num = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
         lines.extend(["", "## First touch", "",
                       "The object's speed relative to the palm centre just before it first touches the robot, the palm "
-                      "centre's own speed then, the mean fingertip-pad distance to the palm centre then (the hand's "
-                      "opening), and how often only outer shapes (palm back, adapter, arm links) felt that touch; "
-                      "medians over the episodes with a measured touch.", "",
-                      "| outcome | episodes | impact speed (m/s) | palm speed (m/s) | fingertips to palm (cm) | "
-                      "outer shapes only |", "|---|---:|---:|---:|---:|---:|"])
+                      "centre's own speed then, the angle of that relative velocity off straight into the palm face "
+                      "(0 deg: head-on), the mean fingertip-pad distance to the palm centre then (the hand's opening), "
+                      "and how often only outer shapes (palm back, adapter, arm links) felt that touch; medians over "
+                      "the episodes with a measured touch.", "",
+                      "| outcome | episodes | impact speed (m/s) | palm speed (m/s) | angle off the palm normal (deg) | "
+                      "fingertips to palm (cm) | outer shapes only |", "|---|---:|---:|---:|---:|---:|---:|"])
         for name, e in res["first_touch"].items():
             tips_cm = None if e.get("tips_palm_median") is None else 100 * e["tips_palm_median"]
             lines.append(f"| {name} | {e['episodes']} | {num(e['impact_speed_median'], '.2f')} | "
-                         f"{num(e['palm_speed_median'], '.2f')} | {num(tips_cm, '.1f')} | "
+                         f"{num(e['palm_speed_median'], '.2f')} | {num(e.get('impact_angle_median'), '.0f')} | "
+                         f"{num(tips_cm, '.1f')} | "
                          f"{num(e['outer_only_share'], '.0%')} |")
     s = res["saves"]
     lines.extend(["", "## Saves", "", "| save | count | share of successes |", "|---|---:|---|"])

@@ -160,7 +160,7 @@ def test_obs_fields_read_back_what_the_env_holds(env):
 
 def test_scripted_baseline_catches_the_palm_lobs_from_delayed_observations(env, tmp_path):
     replay_tosses(env, tmp_path)
-    palm_pos, _, tip_pos, *_ = env.frames()  # the start pose, hand open
+    palm_pos, palm_normal, tip_pos, *_ = env.frames()  # the start pose, hand open
     start_opening = (tip_pos - palm_pos.unsqueeze(1)).norm(dim=-1).mean(-1).cpu().numpy()
     assert env.obs_latency.min() >= 1  # the script must carry its view forward, not read the present
     rec, health = ev.run_tosses(ev.ScriptedCatcher(), env)
@@ -171,6 +171,10 @@ def test_scripted_baseline_catches_the_palm_lobs_from_delayed_observations(env, 
     arrival = math.hypot(1.0, 2.76)
     assert rec["impact_speed"][2:] == pytest.approx([arrival, arrival], rel=0.08), rec["impact_speed"]  # 2.82 measured
     assert (rec["palm_speed_at_touch"][2:] < 0.05).all() and not rec["first_touch_outer"][2:].any()
+    # and at the angle of that arrival velocity to the start pose's palm normal
+    arrival_vel = torch.tensor([-1.0, 0.0, -2.76])
+    off_normal = math.degrees(math.acos(float(-(arrival_vel @ palm_normal[2].cpu()) / arrival_vel.norm())))
+    assert rec["impact_angle"][2:] == pytest.approx([off_normal, off_normal], abs=4.0), (rec["impact_angle"], off_normal)
     # the script closes the hand only once the ball is near: at the touch it is still about as open as it started
     assert (abs(rec["tips_palm_at_touch"][2:] - start_opening[2:]) < 0.03).all(), (rec["tips_palm_at_touch"], start_opening)
     rec_open, _ = ev.run_tosses(open_hand(env), env)
