@@ -629,18 +629,21 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
         "episodes_in_hand": int(in_hand.sum()),
     }
     # how the object met the hand, per outcome: a catch wants a slow approach relative to the palm, and the palm side
-    impact, palm_speed = records["impact_speed"], records["palm_speed_at_touch"]
-    measured = np.isfinite(impact)
+    measured = np.isfinite(records["impact_speed"])
     res["first_touch"] = {}
     for name in ("success",) + FAILURE_CLASSES:
         m = (outcome == name) & measured
+
+        def median(field):
+            return float(np.median(records[field][m])) if m.any() else None
+
         res["first_touch"][name] = {
             "episodes": int(m.sum()),
-            "impact_speed_median": float(np.median(impact[m])) if m.any() else None,  # m/s, object relative to palm
-            "palm_speed_median": float(np.median(palm_speed[m])) if m.any() else None,  # m/s
-            "tips_palm_median": float(np.median(records["tips_palm_at_touch"][m])) if m.any() else None,  # m
-            "impact_angle_median": float(np.median(records["impact_angle"][m])) if m.any() else None,  # deg
-            "outer_only_share": float(records["first_touch_outer"][m].mean()) if m.any() else None}
+            "impact_speed_median": median("impact_speed"),  # m/s, object relative to palm
+            "palm_speed_median": median("palm_speed_at_touch"),  # m/s
+            "tips_palm_median": median("tips_palm_at_touch"),  # m
+            "impact_angle_median": median("impact_angle"),  # deg
+            "outer_only_share": mean(records["first_touch_outer"][m])}
     res["_outcome"] = outcome  # per-record classes, for the benchmark table (removed before writing)
     return res
 

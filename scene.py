@@ -372,11 +372,14 @@ class Physics:
                 self._simulate()
             self.graph = capture.graph
 
+    def _collide(self):
+        # speculative contacts widen the detection gap by |v| times the time to the next collide
+        self.pipeline.collide(self.state_0, self.contacts, dt=self.dt * self.collide_every if self.speculative else None)
+
     def _simulate(self):
         for k in range(self.substeps):
             if k % self.collide_every == 0:
-                # speculative contacts widen the detection gap by |v| times the time to the next collide
-                self.pipeline.collide(self.state_0, self.contacts, dt=self.dt * self.collide_every if self.speculative else None)
+                self._collide()
             self.state_0.clear_forces()
             last = k == self.substeps - 1
             self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.dt, observables=self.observables if last else None)
@@ -392,9 +395,9 @@ class Physics:
         else:
             self._simulate()
 
-    def _collide_passes(self):
-        for k in range(0, self.substeps, self.collide_every):
-            self.pipeline.collide(self.state_0, self.contacts, dt=self.dt * self.collide_every if self.speculative else None)
+    def _collide_passes(self):  # the collision passes of one _simulate(), without the solver
+        for _ in range(0, self.substeps, self.collide_every):
+            self._collide()
 
     def time_collision(self, control_steps: int) -> float:
         """Seconds that the collision passes of `control_steps` control steps take alone, from the current state

@@ -47,8 +47,7 @@ from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, Checkpoin
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, dataclass_from_dict, gaussian_log_prob, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
-import scene
-from env import CatchEnvCfg
+from env import CatchEnvCfg, saved_env_cfg
 from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
 CHECKPOINT_FORMAT = STUDENT_FORMAT
@@ -198,7 +197,7 @@ def ppo_should_start(cfg: StudentCfg, counters: dict) -> bool:
 def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     """The teacher's env settings (its run's --env.<field> choices), depth on, curricula frozen where the teacher
     ended them."""
-    from env import CatchEnv, CatchEnvCfg, saved_env_cfg
+    from env import CatchEnv
     saved = teacher_payload.get("config", {}).get("env")
     base = dataclass_from_dict(CatchEnvCfg, saved_env_cfg(saved))  # evaluate.py's rule: no saved cfg predates all
     env_cfg = dataclasses.replace(base, depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
@@ -579,8 +578,8 @@ def config_from_argv(argv: list[str]) -> StudentCfg:
         return cfg
     saved = load_checkpoint(cfg.resume, "cpu", ("config",))["config"]
     saved.pop("device", None)  # the machine that resumes picks its own
-    # students saved before the camera was levelled (2026-12-14) keep the aim they were trained with
-    saved.setdefault("depth_camera_target", scene.CAMERA_TARGET_FIRST)
+    # students saved before the camera was levelled (2026-12-14) keep the aim they were trained with: the env's rule
+    saved.setdefault("depth_camera_target", saved_env_cfg(None)["depth_camera_target"])
     return config_from_args(StudentCfg, argv, defaults=dataclass_from_dict(StudentCfg, saved))
 
 
