@@ -140,6 +140,9 @@ class CatchEnvCfg:
     fc_refine_iters: int = 0  # 0: the plain support-function sweep (an upper bound of eps), cheap enough per step
     grasp_radius: float = 0.08  # m, object this close to the palm centre counts as in the grasp for fingertip_palm_norm
     open_dist: float = 0.15  # m, mean fingertip-palm distance of the open hand
+    # not in Table I (rewards.EXTRA_TERMS; 0 leaves it out): the object flying head-on into the palm as it arrives
+    palm_faces_approach_scale: float = 0.0  # reward per step at cosine 1, at the palm centre
+    approach_radius: float = 0.3  # m, palm_faces_approach's weight ramps from 0 here to 1 at the palm centre
     # --- physics solver
     njmax: int = 160  # constraint rows per world
     nconmax: int = 48  # contacts per world
@@ -180,9 +183,11 @@ class CatchEnvCfg:
         pair("start_distance", 0.0)
         pair("obs_latency_steps", 0, 30)
         pair("action_latency_steps", 0, 30)
-        for name in ("physics_dt", "episode_s", "hold_s", "hold_radius", "max_range"):
+        for name in ("physics_dt", "episode_s", "hold_s", "hold_radius", "max_range", "approach_radius"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"CatchEnvCfg.{name} must be > 0, got {getattr(self, name)!r}")
+        if not math.isfinite(self.palm_faces_approach_scale):
+            raise ValueError(f"CatchEnvCfg.palm_faces_approach_scale must be finite, got {self.palm_faces_approach_scale!r}")
         if self.substeps < 1 or self.refresh_every < 1 or self.collide_every < 1:
             raise ValueError("CatchEnvCfg.substeps, refresh_every and collide_every must be >= 1")
         if self.solver_cone not in ("elliptic", "pyramidal"):
@@ -245,6 +250,13 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def solve_launch_velocity(start: torch.Tensor, target: torch.Tensor, gravity: torch.Tensor, flight_time: torch.Tensor):
     """Velocity that carries a point from `start` through `target` in `flight_time` under `gravity`."""
     return (target - start - 0.5 * gravity * flight_time.unsqueeze(-1) ** 2) / flight_time.unsqueeze(-1)
+
+
+def reward_scales(cfg: CatchEnvCfg) -> dict[str, float]:
+    """Table I's scales (rewards.REWARD_SCALES) plus the terms of ours (rewards.EXTRA_TERMS) that cfg switches on
+    with a non-zero <name>_scale."""
+    extra = {name: getattr(cfg, f"{name}_scale") for name in rewards.EXTRA_TERMS}
+    return {**rewards.REWARD_SCALES, **{name: scale for name, scale in extra.items() if scale != 0}}
 
 
 class CatchEnv:
@@ -381,7 +393,9 @@ class CatchEnv:
         self.toss_target = z(N, 3)
         self.held_steps = z(N, dtype=torch.long)
         self.prev_action = z(N, self.num_actions)
-        self.episode_sums = {k: z(N) for k in rewards.REWARD_SCALES}
+        self.reward_scales = reward_scales(cfg)
+        self.prev_palm_pos = z(N, 3)  # for the palm's velocity over the last control step (palm_faces_approach)
+        self.episode_sums = {k: z(N) for k in self.reward_scales}
         self.episode_sums["total"] = z(N)
         self.toss_list = None
         if cfg.toss_file:
@@ -581,6 +595,10 @@ class CatchEnv:
             "fingertip_obj_dist": rewards.fingertip_obj_dist(tip_pos, obj_pos),
             "obj_palm_dist": rewards.obj_palm_dist(palm_pos, obj_pos),
         }
+        if "palm_faces_approach" in self.reward_scales:
+            palm_vel = (palm_pos - self.prev_palm_pos) / self.control_dt
+            terms["palm_faces_approach"] = rewards.palm_faces_approach(palm_pos, palm_normal, obj_pos, self.qd[:, 22:25],
+                                                                       palm_vel, cfg.approach_radius)
         return {k: v * active for k, v in terms.items()}
 
     def success(self, obj_palm_dist: torch.Tensor, floor_contact: torch.Tensor) -> torch.Tensor:
@@ -671,11 +689,12 @@ class CatchEnv:
         # a world that blew up earns nothing this step, and its NaNs must not reach the learner
         terms = {k: torch.where(blowup, torch.zeros_like(v), v) for k, v in terms.items()}
         active = ~self.waiting
-        reward, scaled = rewards.compute(terms)
+        reward, scaled = rewards.compute(terms, self.reward_scales)
         for k, v in scaled.items():
             self.episode_sums[k] += v
         self.episode_sums["total"] += reward
         self.prev_action = actions
+        self.prev_palm_pos = palm_pos
 
         # episode ends
         far = (obj_pos.norm(dim=-1) > cfg.max_range) | (obj_pos[:, 0] < -1.0)

@@ -21,7 +21,9 @@ Adding a term
 -------------
 1. Write ``def my_term(...) -> Tensor`` returning a raw ``(N,)`` float tensor,
    with a docstring saying what it measures and in which unit.
-2. Add ``"my_term": scale`` to :data:`REWARD_SCALES` (the sign goes here).
+2. Add ``"my_term": scale`` to :data:`REWARD_SCALES` (the sign goes here), or, for
+   a term that is not the paper's, its name to :data:`EXTRA_TERMS` and a
+   ``my_term_scale`` field (default 0: off) to ``env.CatchEnvCfg``.
 3. Have the environment put ``terms["my_term"] = my_term(...)`` into the dict
    it passes to :func:`compute`.  :func:`compute` refuses a dict whose keys are
    not exactly the keys of the scale table, so a forgotten or misspelt term
@@ -50,6 +52,10 @@ REWARD_SCALES: dict[str, float] = {
     "fingertip_obj_dist": -1.0,
     "obj_palm_dist": -2.0,
 }
+
+# Terms of ours, not in Table I: absent from the reward unless the environment's config gives them a non-zero scale
+# (CatchEnvCfg.<name>_scale), so the default reward stays the paper's.  compute(terms, scales) takes the merged table.
+EXTRA_TERMS: tuple[str, ...] = ("palm_faces_approach",)
 
 _EPS = 1e-9
 _MASKED = -1e30  # score of an inactive primitive: never the max unless no contact is active
@@ -115,6 +121,27 @@ def palm_to_obj_perp(palm_pos: Tensor, palm_normal: Tensor, obj_pos: Tensor) -> 
     dist = d.norm(dim=-1)
     cos = (d * n).sum(dim=-1) / dist.clamp_min(1e-6)
     return torch.where(dist > 1e-6, cos, torch.zeros_like(cos)).clamp(-1.0, 1.0)
+
+
+def palm_faces_approach(palm_pos: Tensor, palm_normal: Tensor, obj_pos: Tensor, obj_vel: Tensor, palm_vel: Tensor,
+                        radius: float = 0.3, min_speed: float = 0.5) -> Tensor:
+    """How head-on the object flies into the palm as it arrives: cosine between the object's velocity relative to
+    the palm and the into-the-palm direction (-palm_normal), weighted by nearness, in [-1, 1].
+
+    Not in Table I (our addition, off by default).  palm_to_obj_perp rewards the palm pointing at where the object
+    *is*; a lob falling onto the hand is above the palm but moving down, and the teacher's catches arrive a median
+    19 deg off the palm normal against 49-53 deg for its slips and ricochets (results/teacher_s7_train_cpu).  The
+    weight ramps linearly from 0 at ``radius`` m from the palm centre to 1 at the centre, and is 0 while the
+    relative speed is under ``min_speed`` m/s (a held or resting object has no approach direction).
+    palm_pos, palm_normal, obj_pos: (N, 3), positions in m; obj_vel, palm_vel: (N, 3) in m/s.
+    Returns (N,) float32, unitless.
+    """
+    rel_vel = obj_vel - palm_vel
+    speed = rel_vel.norm(dim=-1)
+    n = palm_normal / palm_normal.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    into_palm = -(rel_vel * n).sum(dim=-1) / speed.clamp_min(1e-6)
+    near = (1.0 - (obj_pos - palm_pos).norm(dim=-1) / radius).clamp(0.0, 1.0)
+    return torch.where(speed > min_speed, into_palm.clamp(-1.0, 1.0) * near, torch.zeros_like(speed))
 
 
 def outer_hand_contact(outer_contact_force: Tensor, threshold: float = 0.05) -> Tensor:
@@ -541,20 +568,22 @@ def force_closure(
 # --------------------------------------------------------------------------
 
 
-def compute(terms: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
-    """Scale every raw term by REWARD_SCALES and sum.
+def compute(terms: dict[str, Tensor], scales: dict[str, float] | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+    """Scale every raw term by its scale and sum.
 
-    terms: exactly the keys of REWARD_SCALES, each an (N,) tensor of raw values.
+    terms: exactly the keys of ``scales`` (default REWARD_SCALES; the env passes REWARD_SCALES plus the
+    EXTRA_TERMS its config switches on), each an (N,) tensor of raw values.
     Returns (total (N,), scaled {name: (N,)}).  Raises KeyError naming any
     unknown or missing term, ValueError if the shapes disagree.
     """
-    unknown = sorted(set(terms) - set(REWARD_SCALES))
-    missing = sorted(set(REWARD_SCALES) - set(terms))
+    scales = REWARD_SCALES if scales is None else scales
+    unknown = sorted(set(terms) - set(scales))
+    missing = sorted(set(scales) - set(terms))
     if unknown or missing:
         raise KeyError(f"reward terms: unknown {unknown}, missing {missing}")
     shapes = {name: tuple(t.shape) for name, t in terms.items()}
     if len(set(shapes.values())) != 1 or len(next(iter(shapes.values()))) != 1:
         raise ValueError(f"reward terms must all be (N,) tensors of the same N, got {shapes}")
-    scaled = {name: terms[name].to(torch.float32) * scale for name, scale in REWARD_SCALES.items()}
+    scaled = {name: terms[name].to(torch.float32) * scale for name, scale in scales.items()}
     total = torch.stack(list(scaled.values()), dim=0).sum(dim=0)
     return total, scaled

@@ -95,6 +95,9 @@ class TeacherCfg:
 
 CHECKPOINT_FORMAT = TEACHER_FORMAT
 CHECKPOINT_KEYS = ("format", "agent", "model", "optimizer", "env", "update", "env_steps", "wall_s", "rng", "config")
+# what --resume needs: a committed checkpoint (checkpoints/teacher.pt) is slimmed of the optimiser and the RNG states, and
+# resuming it restarts Adam at --lr and the RNGs from --seed (the adaptive lr finds its level again in a few updates)
+RESUME_KEYS = tuple(k for k in CHECKPOINT_KEYS if k not in ("optimizer", "rng"))
 
 
 def resolve_cfg(cfg: TeacherCfg, env=None) -> TeacherCfg:
@@ -464,12 +467,13 @@ def restore_checkpoint(payload: dict, path: str, agent: ActorCritic, optimizer, 
         raise CheckpointError(f"checkpoint {path!r} has format {payload.get('format')!r}, expected "
                               f"{CHECKPOINT_FORMAT!r} (is it a teacher checkpoint?)")
     load_state_checked(agent, payload["agent"], path, "agent")
-    load_state_checked(optimizer, payload["optimizer"], path, "optimizer")
+    if "optimizer" in payload:  # absent from a slimmed checkpoint (RESUME_KEYS): Adam starts afresh
+        load_state_checked(optimizer, payload["optimizer"], path, "optimizer")
     try:
         env.load_state_dict(payload["env"])
     except Exception as e:
         raise CheckpointError(f"checkpoint {path!r}: env.load_state_dict failed: {type(e).__name__}: {e}") from None
-    if restore_rng:
+    if restore_rng and "rng" in payload:
         restore_rng_state(payload["rng"])
         shuffle_rng.set_state(payload["rng"]["shuffle"].cpu())
     return {"update": payload["update"], "env_steps": payload["env_steps"], "wall_s": payload["wall_s"],
@@ -636,7 +640,11 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
         cfg = dataclasses.replace(cfg, device=rank_device)  # cuda:LOCAL_RANK
     cfg = resolve_cfg(cfg, env)
     seed_everything(cfg.seed + rank)  # each rank its own action noise and env RNG
-    resume = load_checkpoint(cfg.resume, cfg.device, CHECKPOINT_KEYS) if cfg.resume else None  # each rank loads it
+    resume = load_checkpoint(cfg.resume, cfg.device, RESUME_KEYS) if cfg.resume else None  # each rank loads it
+    if resume is not None and main_rank and not {"optimizer", "rng"} <= set(resume):
+        print(f"WARNING: {cfg.resume} holds no {' or '.join(k for k in ('optimizer', 'rng') if k not in resume)} state "
+              f"(a slimmed checkpoint): Adam restarts at --lr {cfg.lr:g} and the random streams from --seed "
+              f"{cfg.seed}; the counters, curricula and curves continue", file=sys.stderr)
     if resume is not None:
         run_dir = os.path.dirname(os.path.abspath(cfg.resume))
     else:
@@ -663,11 +671,14 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
     cursor = start_cursor(env, agent)  # episodes restart on resume: physics state is not checkpointed
     if resume is not None:
         # after env.reset(), so the resumed action noise continues the sequence the saved run would have drawn
-        if rank == 0:
+        if rank == 0 and "rng" in resume:
             restore_rng_state(resume["rng"])
-        else:  # only rank 0's RNG is saved: the others continue from a fresh seed (so resume works with any N)
-            seed_everything(cfg.seed + rank + 7919 * counters["update"])
-        shuffle_rng.set_state(resume["rng"]["shuffle"].cpu())
+        else:  # only rank 0's RNG is saved (and none in a slimmed checkpoint): the others continue from a fresh seed
+            seed_everything(cfg.seed + rank + 7919 * counters["update"])  # (so resume works with any N)
+        if "rng" in resume:
+            shuffle_rng.set_state(resume["rng"]["shuffle"].cpu())
+        else:
+            shuffle_rng.manual_seed(cfg.seed + 7919 * counters["update"])
     wall_before = counters["wall_s"]  # budget counts the resumed run's time too
     first_update = counters["update"] + 1
     viewer = attach_viewer(env, agent, cfg) if cfg.view and main_rank else None

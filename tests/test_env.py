@@ -203,6 +203,21 @@ def test_reward_terms_of_known_configurations(catch_env, replay):
     assert terms["alive"].tolist() == [1.0] * env.num_envs
     assert terms["force_closure"][1] == 0.0  # nothing touches it
     assert terms["outer_hand_contact"][1] == 0.0
+    from env import reward_scales
+
+    # palm_faces_approach (ours, not Table I's) is left out unless the config gives it a scale
+    assert "palm_faces_approach" not in terms and "palm_faces_approach" not in env.episode_sums
+    env.reward_scales = reward_scales(dataclasses.replace(env.cfg, palm_faces_approach_scale=1.0))
+    try:  # world 2's object 0.15 m out along the palm normal (half-way in the 0.3 m ramp), flying into the palm
+        env.q[2, 22:25] = palm_pos[2] + 0.15 * palm_normal[2]
+        env.qd[2, 22:25] = -4.0 * palm_normal[2]
+        newton.eval_fk(env.scene.model, env.physics.state_0.joint_q, env.physics.state_0.joint_qd, env.physics.state_0)
+        env.prev_palm_pos = palm_pos.clone()  # the palm at rest over the last control step
+        terms = env.reward_terms(torch.zeros(env.num_envs, env.num_actions))
+        assert terms["palm_faces_approach"][2].item() == pytest.approx(0.5, abs=1e-3)
+        assert terms["palm_faces_approach"][1].item() == 0.0  # at the radius, and at rest
+    finally:
+        env.reward_scales = reward_scales(env.cfg)
 
 
 def test_observation_latency_is_the_configured_number_of_steps(catch_env, replay):
@@ -330,7 +345,8 @@ def test_each_throw_mode_advances_its_own_curriculum(catch_env, monkeypatch):
 
 @pytest.mark.parametrize("field,value", [("speed", (9.0, 0.5)), ("physics_dt", 0.0), ("overhand_share", 1.5),
                                          ("overhand_pose", "palm_up"), ("arm_action", "ee"), ("split", "test"),
-                                         ("obs_latency_steps", (-1, 3)), ("substeps", 0)])
+                                         ("obs_latency_steps", (-1, 3)), ("substeps", 0),
+                                         ("approach_radius", 0.0), ("palm_faces_approach_scale", math.nan)])
 def test_bad_cfg_raises_one_clear_error(field, value):
     from env import CatchEnv, CatchEnvCfg
 

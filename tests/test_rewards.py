@@ -325,6 +325,26 @@ def test_alive_and_episode_length():
     torch.testing.assert_close(R.episode_length(step, 100), torch.tensor([0.0, 0.5, 1.0, 1.0]))
 
 
+def test_palm_faces_approach_of_known_configurations():
+    """Palm at the origin facing +x; objects 0.15 m in front (half-way in the 0.3 m ramp) unless said otherwise."""
+    palm = torch.zeros(6, 3)
+    normal = torch.tensor([[2.0, 0.0, 0.0]]).expand(6, 3)  # not unit: the term normalises it
+    obj = torch.tensor([[0.15, 0, 0], [0.15, 0, 0], [0.15, 0, 0], [0.15, 0, 0], [0.45, 0, 0], [0.15, 0, 0]])
+    obj_vel = torch.tensor([[-4.0, 0, 0],  # head-on into the palm
+                            [0, 0, -4.0],  # falling past it, 90 deg off
+                            [4.0, 0, 0],  # flying away
+                            [-0.3, 0, 0],  # too slow to have an approach direction (held, resting)
+                            [-4.0, 0, 0],  # head-on, but beyond the radius
+                            [-4.0, 0, -4.0]])  # 45 deg off, with the palm moving to meet it: head-on relative
+    palm_vel = torch.zeros(6, 3)
+    palm_vel[5] = torch.tensor([0.0, 0.0, -4.0])
+    value = R.palm_faces_approach(palm, normal, obj, obj_vel, palm_vel, radius=0.3)
+    torch.testing.assert_close(value, torch.tensor([0.5, 0.0, -0.5, 0.0, 0.0, 0.5]))
+    palm_vel[5] = 0.0  # the palm still: 45 deg off -> cos 45 x 0.5
+    value = R.palm_faces_approach(palm, normal, obj, obj_vel, palm_vel, radius=0.3)
+    assert value[5].item() == pytest.approx(0.5 * math.cos(math.pi / 4), abs=1e-6)
+
+
 # --------------------------------------------------------------------------
 # compute()
 # --------------------------------------------------------------------------
@@ -341,6 +361,16 @@ def test_compute_scales_and_sums():
     torch.testing.assert_close(total, expect)
     assert set(scaled) == set(R.REWARD_SCALES)
     torch.testing.assert_close(scaled["obj_palm_dist"], -2.0 * terms["obj_palm_dist"])
+
+
+def test_compute_takes_a_table_with_the_extra_terms():
+    terms = all_terms()
+    with pytest.raises(KeyError, match="palm_faces_approach"):  # not Table I's: refused by the default table
+        R.compute({**terms, "palm_faces_approach": torch.ones(3)})
+    scales = {**R.REWARD_SCALES, "palm_faces_approach": 0.5}
+    total, scaled = R.compute({**terms, "palm_faces_approach": torch.ones(3)}, scales)
+    torch.testing.assert_close(total, R.compute(terms)[0] + 0.5)
+    assert set(scaled) == set(scales)
 
 
 def test_compute_missing_or_unknown_term_raises():
