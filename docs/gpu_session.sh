@@ -24,10 +24,10 @@ BENCH_STEPS=${BENCH_STEPS:-60}
 PLAIN_WORLDS=${PLAIN_WORLDS:-"1024 4096 8192"}  # the random-action benchmark's sizes
 TEACHER_MIN=${TEACHER_MIN:-13}  # the run's whole wall clock, env build included (30 device min in all)
 TEACHER_EXTRA=${TEACHER_EXTRA:-}  # more train_teacher.py flags
-TEACHER_RESUME=${TEACHER_RESUME:-}  # a run folder to continue (checkpoint.pt, progress.csv, config.json), e.g.
-#                                    runs/teacher_s7 (the seventh session's update 651; carried: runs/ is git-ignored);
-#                                    TEACHER_MIN is then added
-#                                    to the wall clock it has already used
+TEACHER_RESUME=${TEACHER_RESUME:-}  # a teacher to continue: a run folder (checkpoint.pt, progress.csv, config.json;
+#                                    carried: runs/ is git-ignored) or a checkpoint file, e.g. checkpoints/teacher.pt
+#                                    (committed, slimmed: Adam restarts; its log continues from docs/teacher_progress.csv);
+#                                    TEACHER_MIN is then added to the wall clock it has already used
 ARM_AB_MIN=${ARM_AB_MIN:-0}  # >0: before the main teacher, two fresh teachers of this many minutes each, joint-space
 #                               then palm-space arm actions (--env.arm-action), each evaluated; 0: skip
 STUDENT_MIN=${STUDENT_MIN:-0}  # 0: no student this session
@@ -122,8 +122,11 @@ fi
 if [ "$TEACHER_MIN" != 0 ]; then
 log "teacher training: $WORLDS worlds, $TEACHER_MIN min${TEACHER_RESUME:+, resuming $TEACHER_RESUME}"
 if [ -n "$TEACHER_RESUME" ]; then
-    mkdir -p runs/teacher && cp "$ORIG/$TEACHER_RESUME"/{checkpoint.pt,progress.csv,config.json} runs/teacher/
-    used_min=$(python3 -c "import csv; print(float(list(csv.DictReader(open('runs/teacher/progress.csv')))[-1]['wall_s']) / 60)")
+    mkdir -p runs/teacher
+    if [ -d "$ORIG/$TEACHER_RESUME" ]; then cp "$ORIG/$TEACHER_RESUME"/{checkpoint.pt,progress.csv,config.json} runs/teacher/
+    else cp "$ORIG/$TEACHER_RESUME" runs/teacher/checkpoint.pt
+        [ "$TEACHER_RESUME" = checkpoints/teacher.pt ] && cp docs/teacher_progress.csv runs/teacher/progress.csv; fi
+    used_min=$(python3 -c "from models import load_checkpoint; print(load_checkpoint('runs/teacher/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60)")
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --resume runs/teacher/checkpoint.pt \
         --max-minutes "$(python3 -c "print($used_min + $TEACHER_MIN)")" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 else
