@@ -59,10 +59,12 @@ pack() {  # every small result so far in one file, refreshed at each stage
     cp runs/teacher/progress.csv runs/teacher/learning_curve.png runs/teacher/config.json "$JOB/" 2>/dev/null
     cp runs/student/progress.csv "$JOB/student_progress.csv" 2>/dev/null
     (cd "$JOB" && tar czf results.tar.gz --ignore-failed-read log.txt update_bench.jsonl env_bench.jsonl progress.csv \
-        learning_curve.png config.json student_progress.csv progress_joint.csv progress_palm.csv -C "$REPO" results \
+        learning_curve.png config.json student_progress.csv progress_joint.csv progress_palm.csv modules.txt -C "$REPO" results \
         2>/dev/null)  # results/ holds the .md copies too
 }
-run() { "$@" 2>&1 | grep -v --line-buffered -e '^To disable the print warning' -e '^Module ' >> "$JOB/log.txt"; }
+# Warp's per-module load lines ("... (compiled)" or "(cached)": what the kernel cache saved) go to modules.txt
+run() { "$@" 2>&1 | grep -v --line-buffered -e '^To disable the print warning' \
+    | tee >(grep --line-buffered '^Module ' >> "$JOB/modules.txt") | grep -v --line-buffered '^Module ' >> "$JOB/log.txt"; }
 env_bench() {  # env_bench SECONDS FLAGS...: python env.py --bench, its JSON rows appended to env_bench.jsonl
     local limit=$1; shift
     timeout "$limit" python3 env.py --bench --steps "$BENCH_STEPS" "$@" 2>>"$JOB/log.txt" | grep '^{' \
@@ -77,7 +79,8 @@ print(int(len(rows) >= 2 and rows[-1][k] < 0.95 * rows[-2][k]))
 EOF
 }
 
-# WARP_CACHE_TAR: an absolute path (the private copy leaves .gpu/ out), e.g. $PWD/.gpu/warp_cache.part.00 carried in
+# WARP_CACHE_TAR: an absolute path (the private copy leaves .gpu/ out), e.g. $PWD/.gpu/warp_cache.part.00 carried in:
+# stage 6's pack of an earlier GPU session, or `python docs/warp_aot.py --out .gpu/warp_cache.part.00` made on a CPU
 if [ -n "${WARP_CACHE_TAR:-}" ] && [ -f "$WARP_CACHE_TAR" ]; then  # a kernel cache from an earlier session (same warp,
     mkdir -p "$HOME/.cache" && xz -d < "$WARP_CACHE_TAR" | tar x -C "$HOME/.cache"  # same sm_90): skips the cold compile
 fi
