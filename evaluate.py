@@ -644,6 +644,19 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
             "tips_palm_median": median("tips_palm_at_touch"),  # m
             "impact_angle_median": median("impact_angle"),  # deg
             "outer_only_share": mean(records["first_touch_outer"][m])}
+    # the two throw modes fail differently (overhand lags far behind): every outcome's share of each mode's episodes
+    overhand = records["mode"] > 0.5
+    res["outcome_per_mode"] = {}
+    for mode_name, in_mode in (("overhand", overhand), ("underhand", ~overhand)):
+        n_mode = int(in_mode.sum())
+        entry = {"episodes": n_mode}
+        for name in ("success",) + FAILURE_CLASSES:
+            c = int((in_mode & (outcome == name)).sum())
+            entry[name] = {"count": c, "share": c / n_mode if n_mode else None,
+                           "ci95": list(wilson(c, n_mode)) if n_mode else None}
+        touched = in_mode & measured
+        entry["impact_angle_median"] = float(np.median(records["impact_angle"][touched])) if touched.any() else None
+        res["outcome_per_mode"][mode_name] = entry
     res["_outcome"] = outcome  # per-record classes, for the benchmark table (removed before writing)
     return res
 
@@ -733,6 +746,17 @@ def write_markdown(res: dict, path: str) -> None:
                          f"{num(e['palm_speed_median'], '.2f')} | {num(e.get('impact_angle_median'), '.0f')} | "
                          f"{num(tips_cm, '.1f')} | "
                          f"{num(e['outer_only_share'], '.0%')} |")
+    if "outcome_per_mode" in res:  # reports written before 2026-12-15 lack it
+        classes = ("success",) + FAILURE_CLASSES
+        lines.extend(["", "## Outcomes per throw mode", "",
+                      "Each outcome's share of the mode's episodes, and the median angle off the palm normal at the "
+                      "first touch (as above) of the mode's episodes with a measured touch.", "",
+                      "| mode | episodes | " + " | ".join(classes) + " | angle at first touch (deg) |",
+                      "|---|---:|" + "---:|" * (len(classes) + 1)])
+        for mode_name, e in res["outcome_per_mode"].items():
+            shares = " | ".join("–" if e[c]["share"] is None else f"{100 * e[c]['share']:.1f}%" for c in classes)
+            angle = e["impact_angle_median"]
+            lines.append(f"| {mode_name} | {e['episodes']} | {shares} | {'–' if angle is None else f'{angle:.0f}'} |")
     s = res["saves"]
     lines.extend(["", "## Saves", "", "| save | count | share of successes |", "|---|---:|---|"])
     for name, e in s.items():

@@ -205,6 +205,11 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
     # a first touch is measured exactly when there was one
     assert np.isfinite(rec["impact_speed"][rec["touched"]]).all() and np.isnan(rec["impact_speed"][~rec["touched"]]).all()
     assert sum(e["episodes"] for e in res["first_touch"].values()) == int(rec["touched"].sum())
+    per_mode = res["outcome_per_mode"]  # the same outcomes split by throw mode
+    assert {m: e["episodes"] for m, e in per_mode.items()} == {m: e["episodes"] for m, e in res["per_mode"].items()}
+    for name in ("missed", "ricochet", "slipped"):
+        assert sum(e[name]["count"] for e in per_mode.values()) == f[name]["count"], name
+    assert all(e["success"]["count"] == 0 for e in per_mode.values())
     assert (rec["speed"] >= env.cfg.speed[0] - 1e-3).all() and (rec["speed"] <= env.cfg.speed[1] + 1e-3).all()
     assert res["health"]["nonfinite_obs"] == res["health"]["nonfinite_actions"] == 0
     assert ev.self_test(res) == []
@@ -221,7 +226,7 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
     assert list(written["per_scale"]) == ["1", "1.3"]
     assert not any(k.startswith("_") for k in written)
     md = (tmp_path / "train" / "results.md").read_text()
-    assert "## Failure taxonomy" in md and "[0.0," in md
+    assert "## Failure taxonomy" in md and "[0.0," in md and "## Outcomes per throw mode" in md
     for name in ("success_vs_speed.png", "success_per_object.png", "failures.png"):
         assert (tmp_path / "train" / name).stat().st_size > 5000, name
     assert len(paths) == 5
