@@ -392,6 +392,10 @@ class CatchEnv:
         self.toss_spin = z(N, 3)
         self.toss_target = z(N, 3)
         self.held_steps = z(N, dtype=torch.long)
+        # the episodes reset() begins all start together, so their short (failed) ones end first; counted, they
+        # would pull the curricula's success EMAs down for a few updates after every start and resume (seen on the
+        # GPU: 0.47 -> 0.18 and back within 10 updates), so the curricula leave this first generation out
+        self.first_generation = z(N, dtype=torch.bool)
         self.prev_action = z(N, self.num_actions)
         self.reward_scales = reward_scales(cfg)
         self.prev_palm_pos = z(N, 3)  # for the palm's velocity over the last control step (palm_faces_approach)
@@ -472,6 +476,7 @@ class CatchEnv:
         with self._on_stream():
             self.act_hist.zero_()  # no action of an earlier run may reach this one through the latency buffer
             all_worlds = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+            self.first_generation = all_worlds.clone()
             self._begin_wait(all_worlds)
             self._refresh(force=True)
             obs = self._observe(fill_history=True)
@@ -715,7 +720,9 @@ class CatchEnv:
             "waiting": was_waiting,  # worlds whose step fell in the wait before a throw (actions had no effect)
         }
         info["episode"]["length"] = self.episode_step.float()
-        self._update_curriculum(done & ~blowup, success, self.variant_object[self.variant], self.mode)
+        self._update_curriculum(done & ~blowup & ~self.first_generation, success, self.variant_object[self.variant],
+                                self.mode)
+        self.first_generation = self.first_generation & ~done
         self._begin_wait(done)
         if self.t % self.cfg.refresh_every == 0:
             self._refresh()

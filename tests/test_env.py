@@ -343,6 +343,27 @@ def test_each_throw_mode_advances_its_own_curriculum(catch_env, monkeypatch):
         env._refresh(force=True)
 
 
+def test_the_episodes_reset_begins_are_left_out_of_the_curricula(catch_env):
+    """reset() starts every world's episode at once, so its short failures end first: the curricula count only the
+    episodes that begin after it (otherwise the success EMAs dip after every start and resume)."""
+    env = catch_env
+    saved = env.state_dict()
+    still = lambda e: torch.zeros(e.num_envs, e.num_actions)  # noqa: E731
+    try:
+        env.reset()
+        before = env.total_episodes
+        run_episode(env, still)  # every world finishes the episode reset() began
+        env._fold_curriculum()
+        assert env.total_episodes == before and not env.first_generation.any()
+        run_episode(env, still)  # and then one more each
+        env._fold_curriculum()
+        assert env.total_episodes >= before + env.num_envs
+    finally:
+        env.load_state_dict(saved)
+        env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+        env._refresh(force=True)
+
+
 @pytest.mark.parametrize("field,value", [("speed", (9.0, 0.5)), ("physics_dt", 0.0), ("overhand_share", 1.5),
                                          ("overhand_pose", "palm_up"), ("arm_action", "ee"), ("split", "test"),
                                          ("obs_latency_steps", (-1, 3)), ("substeps", 0),
