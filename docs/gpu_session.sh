@@ -59,12 +59,16 @@ pack() {  # every small result so far in one file, refreshed at each stage
     cp runs/teacher/progress.csv runs/teacher/learning_curve.png runs/teacher/config.json "$JOB/" 2>/dev/null
     cp runs/student/progress.csv "$JOB/student_progress.csv" 2>/dev/null
     (cd "$JOB" && tar czf results.tar.gz --ignore-failed-read log.txt update_bench.jsonl env_bench.jsonl progress.csv \
-        learning_curve.png config.json student_progress.csv progress_joint.csv progress_palm.csv modules.txt -C "$REPO" results \
+        learning_curve.png config.json student_progress.csv progress_joint.csv progress_palm.csv modules.txt solver_warnings.txt -C "$REPO" results \
         2>/dev/null)  # results/ holds the .md copies too
 }
-# Warp's per-module load lines ("... (compiled)" or "(cached)": what the kernel cache saved) go to modules.txt
+# Warp's per-module load lines ("... (compiled)" or "(cached)": what the kernel cache saved) go to modules.txt, and
+# MuJoCo-Warp's per-step solver prints (njmax overflow, counted in perf/solver_overflows; iteration cap) to
+# solver_warnings.txt: 864 of them in 7 minutes buried the log in the eighth session
+SOLVER_PRINTS='overflow - please increase\|iterations limit reached'
 run() { "$@" 2>&1 | grep -v --line-buffered -e '^To disable the print warning' \
-    | tee >(grep --line-buffered '^Module ' >> "$JOB/modules.txt") | grep -v --line-buffered '^Module ' >> "$JOB/log.txt"; }
+    | tee >(grep --line-buffered '^Module ' >> "$JOB/modules.txt") >(grep --line-buffered "$SOLVER_PRINTS" \
+        >> "$JOB/solver_warnings.txt") | grep -v --line-buffered -e '^Module ' -e "$SOLVER_PRINTS" >> "$JOB/log.txt"; }
 env_bench() {  # env_bench SECONDS FLAGS...: python env.py --bench, its JSON rows appended to env_bench.jsonl
     local limit=$1; shift
     timeout "$limit" python3 env.py --bench --steps "$BENCH_STEPS" "$@" 2>>"$JOB/log.txt" | grep '^{' \
