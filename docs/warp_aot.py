@@ -3,9 +3,8 @@
 A fresh GPU machine spends minutes compiling Warp's kernels (Newton, MuJoCo-Warp and ours) before the first step.
 Warp's NVRTC runs without a GPU, so this script builds the scenes the GPU session uses on the CPU (the teacher's env
 with the depth camera, a few steps of random actions: every kernel the step launches gets loaded), then compiles each
-loaded module for a CUDA architecture, at the module's CUDA block size, into Warp's kernel cache under the name a GPU
-run looks up, and packs those
-binaries into one archive for `docs/gpu_session.sh` (WARP_CACHE_TAR). A module whose code or options differ on the
+module state the run loads for a CUDA architecture, at the block size its launch asks for on a GPU, into Warp's
+kernel cache under the name a GPU run looks up, and packs those binaries into one archive for `docs/gpu_session.sh` (WARP_CACHE_TAR). A module whose code or options differ on the
 GPU (a kernel built for the world count, say) is simply not found there and compiles as before: nothing can be
 wrong, only missing.
 
@@ -28,6 +27,60 @@ import warp as wp
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+class LaunchRecorder:
+    """Compiles, for the CUDA arch, every module state the CPU run loads, at the block size its launch asked for.
+
+    A module's hash changes as kernels (generic overloads, closures) join it during the run, and each state the GPU
+    loads is compiled there; a CPU launch runs with block_dim 1 whatever it asked for, so the request is read from
+    the launch call (tile kernels ask for their own) and the module default used otherwise."""
+
+    def __init__(self, arch: int):
+        import threading
+
+        import warp._src.context as wpc
+
+        self.arch, self.wpc, self.local = arch, wpc, threading.local()
+        self.done, self.failed, self.dirs = set(), [], set()
+        self._launch, self._launch_tiled, self._load = wpc.launch, wpc.launch_tiled, wpc.Module.load
+        recorder = self
+
+        def launch(kernel, *args, **kwargs):
+            asked = getattr(recorder.local, "tiled", None)  # launch_tiled has already made it 1 on the CPU
+            recorder.local.block_dim = asked or kwargs.get("block_dim") or (args[11] if len(args) > 11 else None)
+            try:
+                return recorder._launch(kernel, *args, **kwargs)
+            finally:  # a load outside a launch (wp.load_module, say) uses the module default
+                recorder.local.block_dim = None
+
+        def launch_tiled(*args, **kwargs):
+            recorder.local.tiled = kwargs.get("block_dim")
+            try:
+                return recorder._launch_tiled(*args, **kwargs)
+            finally:
+                recorder.local.tiled = None
+
+        def load(module, device, block_dim=None, *args, **kwargs):
+            exec_ = recorder._load(module, device, block_dim, *args, **kwargs)
+            requested = getattr(recorder.local, "block_dim", None) or module.options["block_dim"]
+            recorder.compile(module, requested)
+            return exec_
+
+        wpc.launch, wp.launch, wpc.launch_tiled, wp.launch_tiled, wpc.Module.load = launch, launch, launch_tiled, \
+            launch_tiled, load
+
+    def compile(self, module, block_dim: int):
+        key = (module.name, module.get_module_hash(block_dim), block_dim)
+        if key in self.done:
+            return
+        self.done.add(key)
+        try:
+            module._compile(None, output_arch=self.arch, options=module.resolve_options(wp.config, block_dim=block_dim))
+            self.dirs.add(os.path.join(wp.config.kernel_cache_dir, module.get_module_identifier(block_dim)))
+        except Exception as e:  # noqa: BLE001 - a module that will not build here is compiled on the GPU instead
+            self.failed.append(f"{module.name} (block_dim {block_dim}): {type(e).__name__}: "
+                               f"{str(e).splitlines()[0][:120]}")
+
+
 def loaded_modules() -> list:
     """Every Warp module with a loaded CPU binary, including the per-closure ones not registered by name."""
     from warp._src.context import Module
@@ -43,6 +96,7 @@ def main():
     parser.add_argument("--steps", type=int, default=8, help="random-action control steps per scene")
     args = parser.parse_args()
 
+    recorder = LaunchRecorder(args.arch)  # before any kernel loads
     from env import CatchEnv, CatchEnvCfg
 
     t0 = time.time()
@@ -52,29 +106,16 @@ def main():
     for _ in range(args.steps):
         env.step(torch.rand(args.worlds, env.num_actions) * 2 - 1)
     env.physics.time_collision(1)
-    print(f"CPU scene built and stepped in {time.time() - t0:.0f} s", flush=True)
-
-    modules = loaded_modules()
-    compiled, failed, t1 = [], [], time.time()
-    for i, m in enumerate(modules):
-        # a CPU launch runs with block_dim 1, a CUDA one with the module's block_dim (part of the module hash);
-        # tile kernels launched with their own block_dim on the GPU are not covered
-        for block_dim in (m.options["block_dim"],):
-            try:
-                m._compile(None, output_arch=args.arch, options=m.resolve_options(wp.config, block_dim=block_dim))
-                compiled.append(os.path.join(wp.config.kernel_cache_dir, m.get_module_identifier(block_dim=block_dim)))
-            except Exception as e:  # noqa: BLE001 - one module that will not build is compiled on the GPU instead
-                failed.append(f"{m.name} (block_dim {block_dim}): {type(e).__name__}: {str(e).splitlines()[0][:120]}")
-        if (i + 1) % 20 == 0:
-            print(f"  {i + 1}/{len(modules)} modules, {time.time() - t1:.0f} s", flush=True)
-    print(f"compiled {len(compiled)} module variants for sm_{args.arch} in {time.time() - t1:.0f} s; "
-          f"{len(failed)} failed", flush=True)
-    for line in failed:
+    for m in loaded_modules():  # and every module's final state at its default block size
+        recorder.compile(m, m.options["block_dim"])
+    print(f"built and stepped the CPU scene, compiling {len(recorder.done)} module states for sm_{args.arch}, in "
+          f"{time.time() - t0:.0f} s; {len(recorder.failed)} failed", flush=True)
+    for line in recorder.failed:
         print("  failed:", line)
 
     cache_root = os.path.dirname(os.path.dirname(os.path.abspath(wp.config.kernel_cache_dir)))  # ~/.cache
     files = []
-    for d in sorted(set(compiled)):
+    for d in sorted(recorder.dirs):
         for name in os.listdir(d):
             if name.endswith((f".sm{args.arch}.cubin", ".meta")):
                 files.append(os.path.relpath(os.path.join(d, name), cache_root))
