@@ -717,6 +717,8 @@ class CatchEnv:
             "scale": self.variant_scale[self.variant].clone(),
             "mode": self.mode.clone(),
             "overflow": (self.overflow[:N] & _CAPACITY_BITS).ne(0).sum(),
+            # world-steps whose constraint solve stopped at its iteration cap (CatchEnvCfg.solver_iterations) unconverged
+            "solver_unconverged": (self.overflow[:N] & _ITERATIONS_BIT).ne(0).sum(),
             "waiting": was_waiting,  # worlds whose step fell in the wait before a throw (actions had no effect)
         }
         info["episode"]["length"] = self.episode_step.float()
@@ -1048,6 +1050,8 @@ class CatchEnv:
 # MuJoCo-Warp capacity bits (nefc/njmax, nconmax, broadphase) and Newton's contact-pipeline bits;
 # the line-search iteration warning is a quality, not a capacity, flag and is left out
 _CAPACITY_BITS = int(newton.solvers.SolverMuJoCo.OverflowBits.CONTACT_PIPELINE | newton.solvers.SolverMuJoCo.OverflowBits.SOLVER_NCONMAX) | 0x3
+# MuJoCo-Warp's OverflowType.ITERATIONS: the Newton solver ran out of iterations (a quality flag, like the line search's)
+_ITERATIONS_BIT = 512
 
 
 class _NullCtx:

@@ -331,11 +331,13 @@ class Physics:
             njmax=njmax,
             nconmax=nconmax,
         )
-        # An unconverged line search is a slightly less exact step, not an error: it is still counted in the
-        # OVERFLOW observable (env.py's info["overflow"] counts only the capacity bits), but the solver's per-step
-        # printf would flood a training log with one line per world and step.
+        # An unconverged line search or solve is a slightly less exact step, not an error: it is still flagged in the
+        # OVERFLOW observable (env.py's info["overflow"] counts only the capacity bits, info["solver_unconverged"] the
+        # iteration cap), but the solver's per-step printf would flood a training log with one line per world and
+        # step (864 lines in 7 minutes on an H100).
         import mujoco_warp
-        self.solver.mjw_model.opt.warn_overflow &= ~int(mujoco_warp.OverflowType.LS_ITERATIONS)
+        self.solver.mjw_model.opt.warn_overflow &= ~int(mujoco_warp.OverflowType.LS_ITERATIONS
+                                                        | mujoco_warp.OverflowType.ITERATIONS)
         self.pipeline = newton.CollisionPipeline(
             model,
             rigid_contact_max=self.solver.get_max_contact_count(),

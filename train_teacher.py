@@ -222,7 +222,7 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
     dev = ep_return.device
     zero = lambda: torch.zeros((), device=dev)
     stats = {"episodes": zero(), "successes": zero(), "return_sum": zero(), "length_sum": zero(), "blowups": zero(),
-             "overflows": zero()}
+             "overflows": zero(), "unconverged": zero()}
     episode_sums: dict[str, torch.Tensor] = {}
     info = {}
     for t in range(cfg.horizon):
@@ -255,6 +255,8 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
         stats["blowups"] += info["blowups"]
         if "overflow" in info:
             stats["overflows"] += info["overflow"]
+        if "solver_unconverged" in info:
+            stats["unconverged"] += info["solver_unconverged"]
         for k, v in info["episode"].items():
             episode_sums[k] = episode_sums.get(k, zero()) + torch.where(done, v.float(), 0.0).sum()
         ep_return.masked_fill_(done, 0.0)
@@ -612,6 +614,7 @@ def log_row(counters: dict, rollout_stats: dict, update_stats: dict, optimizer, 
     device_part.update(update_stats)
     device_part["perf/blowups"] = rollout_stats["blowups"]  # worlds reset because their physics went non-finite
     device_part["perf/solver_overflows"] = rollout_stats["overflows"]  # world-steps past njmax/nconmax (env info)
+    device_part["perf/solver_unconverged"] = rollout_stats["unconverged"]  # world-steps at the solver's iteration cap
     keys = list(device_part)
     values = torch.stack([v.detach().float().reshape(()) for v in device_part.values()]).tolist()  # the one copy
     row = {"update": counters["update"], "env_steps": counters["env_steps"], "wall_s": counters["wall_s"]}

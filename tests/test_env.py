@@ -183,6 +183,28 @@ def test_scripted_closing_hand_catches_and_open_hand_does_not(catch_env, replay)
     assert (dropped == 0).all(), dropped
 
 
+def test_a_solve_stopped_at_its_iteration_cap_is_counted(catch_env):
+    """MuJoCo-Warp's iteration-cap printf is switched off (it flooded training logs); the per-world flag it sets in
+    the OVERFLOW observable is counted instead, in info["solver_unconverged"], apart from the capacity overflows."""
+    import mujoco_warp
+
+    import env as env_module
+
+    env = catch_env
+    assert env_module._ITERATIONS_BIT == int(mujoco_warp.OverflowType.ITERATIONS)
+    assert not env.physics.solver.mjw_model.opt.warn_overflow & int(mujoco_warp.OverflowType.ITERATIONS)
+    env.step(torch.zeros(env.num_envs, env.num_actions))
+    saved = env.overflow.clone()
+    try:  # as the solver leaves it: world 1 at the iteration cap, world 2 past njmax as well
+        env.overflow[:] = 0
+        env.overflow[1] = int(mujoco_warp.OverflowType.ITERATIONS)
+        env.overflow[2] = int(mujoco_warp.OverflowType.ITERATIONS | mujoco_warp.OverflowType.NEFC)
+        info = env._post_step(torch.zeros(env.num_envs, env.num_actions))[3]
+        assert int(info["solver_unconverged"]) == 2 and int(info["overflow"]) == 1
+    finally:
+        env.overflow.copy_(saved)
+
+
 def test_reward_terms_of_known_configurations(catch_env, replay):
     env = catch_env
     replay(palm_tosses(env))
@@ -348,16 +370,21 @@ def test_the_episodes_reset_begins_are_left_out_of_the_curricula(catch_env):
     episodes that begin after it (otherwise the success EMAs dip after every start and resume)."""
     env = catch_env
     saved = env.state_dict()
-    still = lambda e: torch.zeros(e.num_envs, e.num_actions)  # noqa: E731
+    still = torch.zeros(env.num_envs, env.num_actions)
     try:
         env.reset()
+        env._fold_curriculum()  # episodes that ended before the reset are counted, as they should be
         before = env.total_episodes
-        run_episode(env, still)  # every world finishes the episode reset() began
+        ended = torch.zeros(env.num_envs, dtype=torch.long)
+        for _ in range(4 * env.max_episode_steps):
+            ended += env.step(still)[2].long()
+            if (ended >= 1).any() and not env.first_generation.all() and (ended <= 1).all():
+                env._fold_curriculum()  # some first episodes have ended, no second one yet: nothing counted
+                assert env.total_episodes == before, ended
+            if (ended >= 2).any():
+                break
         env._fold_curriculum()
-        assert env.total_episodes == before and not env.first_generation.any()
-        run_episode(env, still)  # and then one more each
-        env._fold_curriculum()
-        assert env.total_episodes >= before + env.num_envs
+        assert (ended >= 2).any() and env.total_episodes > before  # a second episode is counted
     finally:
         env.load_state_dict(saved)
         env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
