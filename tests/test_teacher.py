@@ -314,7 +314,7 @@ def test_resume_continues_counters_csv_and_budget(tiny_env, tmp_path):
     assert float(rows[2]["wall_s"]) > float(rows[1]["wall_s"])
     for key in ("success_rate", "episode/length", "episode/return", "perf/env_steps_per_s", "perf/collect_s",
                 "perf/learn_s", "loss/policy", "loss/value", "loss/entropy", "loss/kl", "lr",
-                "benchmark/success_rate", "env_steps", "wall_s"):
+                "benchmark/success_rate", "env_steps", "wall_s", "perf/solver_overflows", "perf/solver_unconverged"):
         assert key in rows[0], key
     assert all(math.isfinite(float(rows[-1][k])) for k in ("loss/policy", "loss/value", "loss/kl", "lr"))
     payload = load_checkpoint(second["checkpoint"], "cpu", tt.CHECKPOINT_KEYS)
