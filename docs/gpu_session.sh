@@ -63,8 +63,9 @@ pack() {  # every small result so far in one file, refreshed at each stage
         2>/dev/null)  # results/ holds the .md copies too
 }
 # Warp's per-module load lines ("... (compiled)" or "(cached)": what the kernel cache saved) go to modules.txt, and
-# MuJoCo-Warp's per-step solver prints (njmax overflow, counted in perf/solver_overflows; iteration cap) to
-# solver_warnings.txt: 864 of them in 7 minutes buried the log in the eighth session
+# MuJoCo-Warp's per-step solver prints (njmax overflow, counted in perf/solver_overflows; the iteration cap's, now
+# switched off in scene.py and counted in perf/solver_unconverged) to solver_warnings.txt: 864 of them in 7 minutes
+# buried the log in the eighth session
 SOLVER_PRINTS='overflow - please increase\|iterations limit reached'
 run() { "$@" 2>&1 | grep -v --line-buffered -e '^To disable the print warning' \
     | tee >(grep --line-buffered '^Module ' >> "$JOB/modules.txt") >(grep --line-buffered "$SOLVER_PRINTS" \
