@@ -91,6 +91,10 @@ class CatchEnvCfg:
     curriculum_per_mode: bool = True  # underhand and overhand throws keep separate curricula (stage, objects, success
     #                                   rate): the first GPU run caught 60% of easy underhand throws and 0% of
     #                                   overhand ones, so a shared 0.6 gate never opened for either
+    # the overhand track's object and throw gates, in place of the two above (None: the same gates). The update-651
+    # teacher's overhand track still trains on 2 objects at stage 0 (success EMA 0.27 against the 0.6 object gate)
+    # while the protocol throws all 12 at the full ranges: 1.3% caught (results/teacher_s8_modes_cpu)
+    overhand_success_threshold: float | None = None
     # --- timing (paper: ~190 ms latency)
     physics_dt: float = 0.0025  # s; 9 m/s x 2.5 ms = 22 mm per step, under a phalanx's 22 mm (tests/test_env.py)
     substeps: int = 8  # physics steps per control step: 20 ms control period, 50 Hz policy
@@ -188,6 +192,9 @@ class CatchEnvCfg:
                 raise ValueError(f"CatchEnvCfg.{name} must be > 0, got {getattr(self, name)!r}")
         if not math.isfinite(self.palm_faces_approach_scale):
             raise ValueError(f"CatchEnvCfg.palm_faces_approach_scale must be finite, got {self.palm_faces_approach_scale!r}")
+        if self.overhand_success_threshold is not None and not 0.0 <= self.overhand_success_threshold <= 1.0:
+            raise ValueError(f"CatchEnvCfg.overhand_success_threshold must be in [0, 1] or None, got "
+                             f"{self.overhand_success_threshold!r}")
         if self.substeps < 1 or self.refresh_every < 1 or self.collide_every < 1:
             raise ValueError("CatchEnvCfg.substeps, refresh_every and collide_every must be >= 1")
         if self.solver_cone not in ("elliptic", "pyramidal"):
@@ -770,11 +777,14 @@ class CatchEnv:
         w = 1.0 - (1.0 - cfg.curriculum_ema) ** max(1, n / 64)
         ema = (1 - w) * ema + w * rate
         episodes += n
+        overhand_gate = cfg.overhand_success_threshold if i == 1 and cfg.curriculum_per_mode else None
+        object_gate = cfg.object_success_threshold if overhand_gate is None else overhand_gate
+        throw_gate = cfg.throw_success_threshold if overhand_gate is None else overhand_gate
         if episodes < cfg.curriculum_min_episodes:
             pass
-        elif cfg.object_curriculum and objects < len(self.objects) and ema > cfg.object_success_threshold:
+        elif cfg.object_curriculum and objects < len(self.objects) and ema > object_gate:
             objects, episodes, ema = objects + 1, 0, ema * 0.8
-        elif cfg.throw_curriculum and stage < 1.0 and ema > cfg.throw_success_threshold:
+        elif cfg.throw_curriculum and stage < 1.0 and ema > throw_gate:
             stage, episodes, ema = min(1.0, stage + cfg.throw_stage_step), 0, ema * 0.8
         return stage, objects, ema, episodes
 

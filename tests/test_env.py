@@ -391,10 +391,29 @@ def test_the_episodes_reset_begins_are_left_out_of_the_curricula(catch_env):
         env._refresh(force=True)
 
 
+def test_the_overhand_track_can_have_its_own_gate(catch_env, monkeypatch):
+    """CatchEnvCfg.overhand_success_threshold replaces the object and throw gates of the overhand track only."""
+    env = catch_env
+    all_objects = len(env.objects)
+    for name, value in (("mode_throw_stage", [0.0, 0.0]), ("mode_success_ema", [0.0, 0.0]),
+                        ("mode_stage_episodes", [1000, 1000]), ("mode_objects_unlocked", [all_objects, all_objects - 1])):
+        monkeypatch.setattr(env, name, value)
+    monkeypatch.setattr(env.cfg, "curriculum_ema", 1.0)  # the EMA is the last rate
+    monkeypatch.setattr(env.cfg, "throw_success_threshold", 0.5)
+    monkeypatch.setattr(env.cfg, "object_success_threshold", 0.6)
+    assert env._advance(1, 64, 0.3)[:2] == (0.0, all_objects - 1)  # the shared gates: nothing opens at 0.3
+    monkeypatch.setattr(env.cfg, "overhand_success_threshold", 0.25)
+    assert env._advance(1, 64, 0.3)[:2] == (0.0, all_objects)  # overhand: its next object unlocks at 0.3 > 0.25
+    env.mode_objects_unlocked = [all_objects, all_objects]
+    assert env._advance(1, 64, 0.3)[0] == pytest.approx(0.1)  # and then its throws widen
+    assert env._advance(0, 64, 0.3)[0] == 0.0  # underhand keeps the 0.5 throw gate
+
+
 @pytest.mark.parametrize("field,value", [("speed", (9.0, 0.5)), ("physics_dt", 0.0), ("overhand_share", 1.5),
                                          ("overhand_pose", "palm_up"), ("arm_action", "ee"), ("split", "test"),
                                          ("obs_latency_steps", (-1, 3)), ("substeps", 0),
-                                         ("approach_radius", 0.0), ("palm_faces_approach_scale", math.nan)])
+                                         ("approach_radius", 0.0), ("palm_faces_approach_scale", math.nan),
+                                         ("overhand_success_threshold", 1.5)])
 def test_bad_cfg_raises_one_clear_error(field, value):
     from env import CatchEnv, CatchEnvCfg
 
