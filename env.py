@@ -42,6 +42,7 @@ import warp as wp
 
 wp.config.quiet = True
 
+import mujoco_warp  # noqa: E402
 import newton  # noqa: E402
 
 import rewards  # noqa: E402
@@ -1060,8 +1061,8 @@ class CatchEnv:
 # MuJoCo-Warp capacity bits (nefc/njmax, nconmax, broadphase) and Newton's contact-pipeline bits;
 # the line-search iteration warning is a quality, not a capacity, flag and is left out
 _CAPACITY_BITS = int(newton.solvers.SolverMuJoCo.OverflowBits.CONTACT_PIPELINE | newton.solvers.SolverMuJoCo.OverflowBits.SOLVER_NCONMAX) | 0x3
-# MuJoCo-Warp's OverflowType.ITERATIONS: the Newton solver ran out of iterations (a quality flag, like the line search's)
-_ITERATIONS_BIT = 512
+# the Newton solver ran out of iterations (a quality flag, like the line search's)
+_ITERATIONS_BIT = int(mujoco_warp.OverflowType.ITERATIONS)
 
 
 class _NullCtx:

@@ -188,10 +188,7 @@ def test_a_solve_stopped_at_its_iteration_cap_is_counted(catch_env):
     the OVERFLOW observable is counted instead, in info["solver_unconverged"], apart from the capacity overflows."""
     import mujoco_warp
 
-    import env as env_module
-
     env = catch_env
-    assert env_module._ITERATIONS_BIT == int(mujoco_warp.OverflowType.ITERATIONS)
     assert not env.physics.solver.mjw_model.opt.warn_overflow & int(mujoco_warp.OverflowType.ITERATIONS)
     env.step(torch.zeros(env.num_envs, env.num_actions))
     saved = env.overflow.clone()
@@ -378,7 +375,7 @@ def test_the_episodes_reset_begins_are_left_out_of_the_curricula(catch_env):
         ended = torch.zeros(env.num_envs, dtype=torch.long)
         for _ in range(4 * env.max_episode_steps):
             ended += env.step(still)[2].long()
-            if (ended >= 1).any() and not env.first_generation.all() and (ended <= 1).all():
+            if (ended >= 1).any() and (ended <= 1).all():
                 env._fold_curriculum()  # some first episodes have ended, no second one yet: nothing counted
                 assert env.total_episodes == before, ended
             if (ended >= 2).any():
