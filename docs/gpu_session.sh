@@ -75,6 +75,14 @@ env_bench() {  # env_bench SECONDS FLAGS...: python env.py --bench, its JSON row
     timeout "$limit" python3 env.py --bench --steps "$BENCH_STEPS" "$@" 2>>"$JOB/log.txt" | grep '^{' \
         | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
 }
+resume_from() {  # resume_from SRC RUN MORE COMMITTED LOG FILE...: into RUN, a run folder's FILEs or a checkpoint file
+    # (the committed COMMITTED's log is LOG); prints the --max-minutes that gives MORE minutes beyond the time it used
+    local src=$1 run=$2 more=$3 committed=$4 log_csv=$5; shift 5
+    mkdir -p "$run"
+    if [ -d "$ORIG/$src" ]; then for f in "$@"; do cp "$ORIG/$src/$f" "$run/"; done
+    else cp "$ORIG/$src" "$run/checkpoint.pt"; [ "$src" = "$committed" ] && cp "$log_csv" "$run/progress.csv"; fi
+    python3 -c "from models import load_checkpoint; print(load_checkpoint('$run/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60 + $more)"
+}
 faster() {  # faster FILE KEY: 1 when the last JSON line of FILE beats the one before it on KEY by more than 5%
     python3 - "$@" <<'EOF'
 import json, sys
@@ -130,13 +138,10 @@ fi
 if [ "$TEACHER_MIN" != 0 ]; then
 log "teacher training: $WORLDS worlds, $TEACHER_MIN min${TEACHER_RESUME:+, resuming $TEACHER_RESUME}"
 if [ -n "$TEACHER_RESUME" ]; then
-    mkdir -p runs/teacher
-    if [ -d "$ORIG/$TEACHER_RESUME" ]; then cp "$ORIG/$TEACHER_RESUME"/{checkpoint.pt,progress.csv,config.json} runs/teacher/
-    else cp "$ORIG/$TEACHER_RESUME" runs/teacher/checkpoint.pt
-        [ "$TEACHER_RESUME" = checkpoints/teacher.pt ] && cp docs/teacher_progress.csv runs/teacher/progress.csv; fi
-    used_min=$(python3 -c "from models import load_checkpoint; print(load_checkpoint('runs/teacher/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60)")
+    budget_min=$(resume_from "$TEACHER_RESUME" runs/teacher "$TEACHER_MIN" checkpoints/teacher.pt docs/teacher_progress.csv \
+        checkpoint.pt progress.csv config.json)
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --resume runs/teacher/checkpoint.pt \
-        --max-minutes "$(python3 -c "print($used_min + $TEACHER_MIN)")" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
+        --max-minutes "$budget_min" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 else
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --name teacher --num-envs "$WORLDS" \
         --max-minutes "$TEACHER_MIN" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
@@ -167,13 +172,10 @@ fi  # TEACHER_MIN
 if [ "$STUDENT_MIN" != 0 ]; then
     if [ -n "$STUDENT_RESUME" ]; then  # the saved config keeps its resolution, teacher and (unless given) worlds
         log "student distillation: resuming $STUDENT_RESUME (its saved depth size; worlds: $([ -n "$STUDENT_WORLDS_GIVEN" ] && echo "$STUDENT_WORLDS" || echo saved)), $STUDENT_MIN min"
-        mkdir -p runs/student
-        if [ -d "$ORIG/$STUDENT_RESUME" ]; then cp "$ORIG/$STUDENT_RESUME"/{checkpoint.pt,progress.csv} runs/student/
-        else cp "$ORIG/$STUDENT_RESUME" runs/student/checkpoint.pt
-            [ "$STUDENT_RESUME" = checkpoints/student.pt ] && cp docs/student_progress.csv runs/student/progress.csv; fi
-        used_min=$(python3 -c "from models import load_checkpoint; print(load_checkpoint('runs/student/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60)")
+        budget_min=$(resume_from "$STUDENT_RESUME" runs/student "$STUDENT_MIN" checkpoints/student.pt \
+            docs/student_progress.csv checkpoint.pt progress.csv)
         run timeout $(python3 -c "print(int($STUDENT_MIN*60+180))") python3 train_student.py \
-            --resume runs/student/checkpoint.pt --max-minutes "$(python3 -c "print($used_min + $STUDENT_MIN)")" \
+            --resume runs/student/checkpoint.pt --max-minutes "$budget_min" \
             ${STUDENT_WORLDS_GIVEN:+--num-envs $STUDENT_WORLDS} $STUDENT_EXTRA
     else
         log "student distillation: $STUDENT_WORLDS worlds, ${STUDENT_PX}x$STUDENT_PX depth, $STUDENT_MIN min"
