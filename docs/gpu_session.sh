@@ -42,6 +42,10 @@ EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
 CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
 SOLVER_BENCH=${SOLVER_BENCH:-1}  # 0: skip stage 7
+SOLVER_SETS=${SOLVER_SETS:-"--kernel-profile 10
+--collide-every 2
+--substeps 6 --physics-dt 0.0033333
+--solver-cone pyramidal"}  # stage 7's env.py flag sets, one per line (e.g. SOLVER_SETS=$'--collide-every 2' for one)
 UPDATE_BENCH=${UPDATE_BENCH:-1}  # 0: skip stage 1 and train with the segment RNN pass (measured faster, docs/benchmarks.md)
 PLAIN_BENCH=${PLAIN_BENCH:-1}  # 0: skip stage 8
 VIDEO=${VIDEO:-1}  # 0: no GIF of the teacher's catches
@@ -206,9 +210,8 @@ if [ "$SOLVER_BENCH" = 1 ]; then
     # (10 solver / 8 line-search iterations: measured in the seventh session, +3%, docs/benchmarks.md)
     log "physics settings under the trained teacher: default, collision every 2nd substep, 6 substeps of 3.33 ms, pyramidal cones"
     # the default also times every Warp kernel over 10 uncaptured steps afterwards (top_kernels: where physics goes)
-    for set in "--kernel-profile 10" "--collide-every 2" "--substeps 6 --physics-dt 0.0033333" "--solver-cone pyramidal"; do
-        env_bench 200 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $set
-    done
+    while IFS= read -r set; do [ -n "$set" ] && env_bench 200 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $set
+    done <<< "$SOLVER_SETS"
 fi
 if [ "$PLAIN_BENCH" = 1 ]; then
     log "env benchmark with random actions (issue 3's three sizes on one card), then the largest with the eager refresh"
