@@ -87,6 +87,20 @@ resume_from() {  # resume_from SRC RUN MORE COMMITTED LOG FILE...: into RUN, a r
     else cp "$ORIG/$src" "$run/checkpoint.pt"; [ "$src" = "$committed" ] && cp "$log_csv" "$run/progress.csv"; fi
     python3 -c "from models import load_checkpoint; print(load_checkpoint('$run/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60 + $more)"
 }
+pack_cache() {  # the CUDA binaries of Warp's kernel cache (no CPU objects or sources) as $JOB/warp_cache.part.NN, 15 MiB
+    # each; part.00 alone unpacks with WARP_CACHE_TAR when it is the only one (cat the parts into one file otherwise)
+    (cd "$HOME/.cache" && find warp \( -name '*.cubin' -o -name '*.ptx' -o -name '*.meta' -o -path '*/lto/*' \) -type f \
+        | tar -cf - -T - 2>/dev/null) | xz -T0 -3 > "$JOB/warp_cache.tar.xz.tmp" && rm -f "$JOB"/warp_cache.part.* && \
+        split -b 15m -d "$JOB/warp_cache.tar.xz.tmp" "$JOB/warp_cache.part." && mv "$JOB/warp_cache.tar.xz.tmp" "$JOB/warp_cache.tar.xz" \
+        && ls -l "$JOB"/warp_cache.* >> "$JOB/log.txt"
+}
+pack_cache_after_first_update() {  # in the background: once the teacher's CSV gains a row every training kernel has
+    # loaded, so pack the cache then, not only at stage 6 (the eighth session's machine was taken back before it)
+    local csv=$1 rows; rows=$( (cat "$csv" 2>/dev/null || true) | wc -l)
+    [ "$rows" -lt 1 ] && rows=1  # a new run's CSV starts as its header line alone
+    while [ "$( (cat "$csv" 2>/dev/null || true) | wc -l)" -le "$rows" ]; do sleep 10; done
+    touch "$JOB/.packing"; pack_cache; echo "=== $(date +%T) kernel cache packed after the first update" >> "$JOB/log.txt"
+}
 faster() {  # faster FILE KEY: 1 when the last JSON line of FILE beats the one before it on KEY by more than 5%
     python3 - "$@" <<'EOF'
 import json, sys
@@ -98,9 +112,10 @@ EOF
 
 # WARP_CACHE_TAR: an absolute path (the private copy leaves .gpu/ out), e.g. $PWD/.gpu/warp_cache.part.00 carried in:
 # stage 6's pack of an earlier GPU session, or `python docs/warp_aot.py --out .gpu/warp_cache.part.00` made on a CPU
-if [ -n "${WARP_CACHE_TAR:-}" ] && [ -f "$WARP_CACHE_TAR" ]; then  # a kernel cache from an earlier session (same warp,
-    mkdir -p "$HOME/.cache" && xz -d < "$WARP_CACHE_TAR" | tar x -C "$HOME/.cache"  # same sm_90): skips the cold compile
-fi
+# WARP_CACHE_TAR may name several parts ("$PWD/.gpu/warp_cache.part.*": a glob, unquoted here), unpacked as one archive
+if [ -n "${WARP_CACHE_TAR:-}" ] && ls $WARP_CACHE_TAR > /dev/null 2>&1; then  # a kernel cache from an earlier session
+    mkdir -p "$HOME/.cache" && cat $WARP_CACHE_TAR | xz -d | tar x -C "$HOME/.cache"  # (same warp, same sm_90): skips
+fi  # the cold compile
 log "start"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >> "$JOB/log.txt" 2>&1
 python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton", newton.__version__, "torch", torch.__version__)' >> "$JOB/log.txt" 2>&1
 
@@ -144,12 +159,19 @@ log "teacher training: $WORLDS worlds, $TEACHER_MIN min${TEACHER_RESUME:+, resum
 if [ -n "$TEACHER_RESUME" ]; then
     budget_min=$(resume_from "$TEACHER_RESUME" runs/teacher "$TEACHER_MIN" checkpoints/teacher.pt docs/teacher_progress.csv \
         checkpoint.pt progress.csv config.json)
+    pack_cache_after_first_update runs/teacher/progress.csv &
+    cache_watcher=$!
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --resume runs/teacher/checkpoint.pt \
         --max-minutes "$budget_min" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 else
+    pack_cache_after_first_update runs/teacher/progress.csv &
+    cache_watcher=$!
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --name teacher --num-envs "$WORLDS" \
         --max-minutes "$TEACHER_MIN" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 fi
+# a watcher still waiting is stopped (a run that ended before its first update leaves nothing to pack); one packing
+# is let finish, so that stage 6's pack does not write the same files at once
+if [ -e "$JOB/.packing" ]; then wait $cache_watcher; else kill $cache_watcher 2>/dev/null; fi
 # the committed teacher: the latest checkpoint without optimiser and RNG state (what evaluation and the student need)
 python3 - <<'EOF' >> "$JOB/log.txt" 2>&1
 from models import load_checkpoint, save_checkpoint
@@ -196,8 +218,7 @@ fi
 
 # the kernel cache, for the next session (WARP_CACHE_TAR): the first process of this one spent ~4 min compiling.
 # Packed before the benchmarks, so that a session whose device time runs out still keeps it.
-tar -C "$HOME/.cache" -cf - warp 2>/dev/null | xz -T0 -3 > "$JOB/warp_cache.tar.xz" && \
-    split -b 15m -d "$JOB/warp_cache.tar.xz" "$JOB/warp_cache.part." && ls -l "$JOB"/warp_cache.* >> "$JOB/log.txt"
+pack_cache
 
 if [ -n "$STUDENT_EVAL" ]; then
     log "student evaluation: $STUDENT_EVAL on training objects"
