@@ -94,12 +94,15 @@ pack_cache() {  # the CUDA binaries of Warp's kernel cache (no CPU objects or so
         split -b 15m -d "$JOB/warp_cache.tar.xz.tmp" "$JOB/warp_cache.part." && mv "$JOB/warp_cache.tar.xz.tmp" "$JOB/warp_cache.tar.xz" \
         && ls -l "$JOB"/warp_cache.* >> "$JOB/log.txt"
 }
+lines() { (cat "$1" 2>/dev/null || true) | wc -l; }
 pack_cache_after_first_update() {  # in the background: once the teacher's CSV gains a row every training kernel has
-    # loaded, so pack the cache then, not only at stage 6 (the eighth session's machine was taken back before it)
-    local csv=$1 rows; rows=$( (cat "$csv" 2>/dev/null || true) | wc -l)
+    # loaded, so pack the cache then, not only at stage 6 (the eighth session's machine was taken back before it).
+    # Stops waiting when $JOB/.teacher_done appears (the run is over), packing then if the run logged an update.
+    local csv=$1 rows; rows=$(lines "$csv")
     [ "$rows" -lt 1 ] && rows=1  # a new run's CSV starts as its header line alone
-    while [ "$( (cat "$csv" 2>/dev/null || true) | wc -l)" -le "$rows" ]; do sleep 10; done
-    touch "$JOB/.packing"; pack_cache; echo "=== $(date +%T) kernel cache packed after the first update" >> "$JOB/log.txt"
+    while [ "$(lines "$csv")" -le "$rows" ] && [ ! -e "$JOB/.teacher_done" ]; do sleep 5; done
+    [ "$(lines "$csv")" -gt "$rows" ] || return 0
+    pack_cache; echo "=== $(date +%T) kernel cache packed after the first update" >> "$JOB/log.txt"
 }
 faster() {  # faster FILE KEY: 1 when the last JSON line of FILE beats the one before it on KEY by more than 5%
     python3 - "$@" <<'EOF'
@@ -159,19 +162,17 @@ log "teacher training: $WORLDS worlds, $TEACHER_MIN min${TEACHER_RESUME:+, resum
 if [ -n "$TEACHER_RESUME" ]; then
     budget_min=$(resume_from "$TEACHER_RESUME" runs/teacher "$TEACHER_MIN" checkpoints/teacher.pt docs/teacher_progress.csv \
         checkpoint.pt progress.csv config.json)
-    pack_cache_after_first_update runs/teacher/progress.csv &
+    rm -f "$JOB/.teacher_done"; pack_cache_after_first_update runs/teacher/progress.csv &
     cache_watcher=$!
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --resume runs/teacher/checkpoint.pt \
         --max-minutes "$budget_min" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 else
-    pack_cache_after_first_update runs/teacher/progress.csv &
+    rm -f "$JOB/.teacher_done"; pack_cache_after_first_update runs/teacher/progress.csv &
     cache_watcher=$!
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --name teacher --num-envs "$WORLDS" \
         --max-minutes "$TEACHER_MIN" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 fi
-# a watcher still waiting is stopped (a run that ended before its first update leaves nothing to pack); one packing
-# is let finish, so that stage 6's pack does not write the same files at once
-if [ -e "$JOB/.packing" ]; then wait $cache_watcher; else kill $cache_watcher 2>/dev/null; fi
+touch "$JOB/.teacher_done"; wait $cache_watcher  # (packed by now, unless the run logged no update)
 # the committed teacher: the latest checkpoint without optimiser and RNG state (what evaluation and the student need)
 python3 - <<'EOF' >> "$JOB/log.txt" 2>&1
 from models import load_checkpoint, save_checkpoint

@@ -1,0 +1,47 @@
+"""docs/gpu_session.sh, the procedure every GPU session runs, dry-run on the CPU with a few worlds.
+
+A GPU session is scarce (30 device-minutes, starts that fail) and a broken stage costs the whole of it, so the
+resume-and-evaluate path it uses is run here end to end: the committed teacher resumed for two updates, the kernel
+cache packed once the first of them is logged, the slimmed checkpoint and the evaluation written.
+"""
+
+import csv
+import os
+import shutil
+import subprocess
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.mark.skipif(shutil.which("xz") is None, reason="the script packs its results with xz")
+def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
+    from models import load_checkpoint
+
+    committed = os.path.join(ROOT, "checkpoints/teacher.pt")
+    first = load_checkpoint(committed, "cpu", ("update",))["update"]
+    committed_bytes = open(committed, "rb").read()
+    job, copy = tmp_path / "job", tmp_path / "repo"
+    env = dict(os.environ, JOB=str(job), COPY_TO=str(copy), TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8",
+               UPDATE_BENCH="0", CAPTURE_BENCH="0", PLAIN_BENCH="0", SOLVER_BENCH="0", VIDEO="0", NOVEL_EVAL="0",
+               EVAL_ENVS="4", EVAL_EPISODES="1",
+               TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}")
+    done = subprocess.run(["bash", "docs/gpu_session.sh"], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=900)
+    log = (job / "log.txt").read_text()
+    assert done.returncode == 0, log[-3000:]
+
+    # the run continued the committed teacher's counters and log, and was slimmed into the private copy
+    with open(copy / "runs/teacher/progress.csv", newline="") as f:
+        updates = [int(float(r["update"])) for r in csv.DictReader(f)]
+    assert updates[-3:] == [first, first + 1, first + 2], updates[-5:]
+    slim = load_checkpoint(str(copy / "checkpoints/teacher.pt"), "cpu", ("update",))
+    assert slim["update"] == first + 2 and "optimizer" not in slim
+    # the kernel cache was packed after the first new update, before the evaluation stage began
+    packed, evaluation = log.index("kernel cache packed after the first update"), log.index("teacher evaluation")
+    assert packed < evaluation
+    assert (job / "warp_cache.part.00").stat().st_size > 0
+    assert "Success:" in (copy / "results/teacher_train/results.md").read_text()
+    # the committed checkpoint itself was left alone: the script slims into its private copy
+    assert open(committed, "rb").read() == committed_bytes
