@@ -88,7 +88,7 @@ resume_from() {  # resume_from SRC RUN MORE COMMITTED LOG FILE...: into RUN, a r
     python3 -c "from models import load_checkpoint; print(load_checkpoint('$run/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60 + $more)"
 }
 pack_cache() {  # the CUDA binaries of Warp's kernel cache (no CPU objects or sources) as $JOB/warp_cache.part.NN, 15 MiB
-    # each; part.00 alone unpacks with WARP_CACHE_TAR when it is the only one (cat the parts into one file otherwise)
+    # each (the next session's WARP_CACHE_TAR names them all: "$PWD/.gpu/warp_cache.part.*")
     (cd "$HOME/.cache" && find warp \( -name '*.cubin' -o -name '*.ptx' -o -name '*.meta' -o -path '*/lto/*' \) -type f \
         | tar -cf - -T - 2>/dev/null) | xz -T0 -3 > "$JOB/warp_cache.tar.xz.tmp" && rm -f "$JOB"/warp_cache.part.* && \
         split -b 15m -d "$JOB/warp_cache.tar.xz.tmp" "$JOB/warp_cache.part." && mv "$JOB/warp_cache.tar.xz.tmp" "$JOB/warp_cache.tar.xz" \
@@ -159,16 +159,14 @@ fi
 
 if [ "$TEACHER_MIN" != 0 ]; then
 log "teacher training: $WORLDS worlds, $TEACHER_MIN min${TEACHER_RESUME:+, resuming $TEACHER_RESUME}"
+[ -n "$TEACHER_RESUME" ] && budget_min=$(resume_from "$TEACHER_RESUME" runs/teacher "$TEACHER_MIN" checkpoints/teacher.pt \
+    docs/teacher_progress.csv checkpoint.pt progress.csv config.json)
+rm -f "$JOB/.teacher_done"; pack_cache_after_first_update runs/teacher/progress.csv &
+cache_watcher=$!
 if [ -n "$TEACHER_RESUME" ]; then
-    budget_min=$(resume_from "$TEACHER_RESUME" runs/teacher "$TEACHER_MIN" checkpoints/teacher.pt docs/teacher_progress.csv \
-        checkpoint.pt progress.csv config.json)
-    rm -f "$JOB/.teacher_done"; pack_cache_after_first_update runs/teacher/progress.csv &
-    cache_watcher=$!
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --resume runs/teacher/checkpoint.pt \
         --max-minutes "$budget_min" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 else
-    rm -f "$JOB/.teacher_done"; pack_cache_after_first_update runs/teacher/progress.csv &
-    cache_watcher=$!
     run timeout $(python3 -c "print(int($TEACHER_MIN*60+120))") python3 train_teacher.py --name teacher --num-envs "$WORLDS" \
         --max-minutes "$TEACHER_MIN" --checkpoint-every 20 --bench-every 20 $TEACHER_EXTRA
 fi
@@ -230,7 +228,7 @@ fi
 
 if [ "$SOLVER_BENCH" = 1 ]; then
     # (10 solver / 8 line-search iterations: measured in the seventh session, +3%, docs/benchmarks.md)
-    log "physics settings under the trained teacher: default, collision every 2nd substep, 6 substeps of 3.33 ms, pyramidal cones"
+    log "physics settings under the trained teacher: $(echo "$SOLVER_SETS" | paste -sd ';')"
     # the default also times every Warp kernel over 10 uncaptured steps afterwards (top_kernels: where physics goes)
     while IFS= read -r set; do [ -n "$set" ] && env_bench 200 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $set
     done <<< "$SOLVER_SETS"
