@@ -142,7 +142,9 @@ if [ "$CAPTURE_BENCH" = 1 ]; then
 else
     TEACHER_EXTRA="$TEACHER_EXTRA --env.capture-refresh"  # the default since the H200 measurement (docs/benchmarks.md)
 fi
-echo "teacher flags chosen by measurement:$TEACHER_EXTRA" | tee -a "$JOB/log.txt"
+if [ "$TEACHER_MIN" != 0 ] || [ "$ARM_AB_MIN" != 0 ]; then  # (a student-only session trains no teacher)
+    echo "teacher flags chosen by measurement:$TEACHER_EXTRA" | tee -a "$JOB/log.txt"
+fi
 
 if [ "$ARM_AB_MIN" != 0 ]; then
     for arm in joint palm; do
