@@ -83,6 +83,8 @@ class EvalArgs:
     episodes_per_object: int = 50  # finished tosses every object must reach
     throw_stage: float = 1.0  # throw curriculum stage of the throws, 0-1: 1 = the paper's full ranges (the protocol);
     #                           lower: that stage's easier throws, what a run trains on there (a diagnosis)
+    overhand_share: float | None = None  # share of overhand throws in the randomised evaluation; None -> the
+    #                                      protocol's (CatchEnvCfg.overhand_share, 0.5); 1 or 0: one mode alone
     num_envs: int = 64  # parallel worlds of the randomised evaluation
     device: str | None = None  # "cuda:0" | "cpu"; None -> cuda:0 when available
     bench_tosses: str | None = "assets/benchmark_tosses.json"  # the fixed tosses; none -> skip the benchmark
@@ -706,7 +708,9 @@ def write_markdown(res: dict, path: str) -> None:
              f"{res['episodes']} episodes ({meta['episodes_per_object']}+ per object), {meta['env_steps']} env steps, "
              f"{meta['wall_s']:.0f} s. Rates: Wilson 95% intervals in brackets."
              + ("" if meta.get("throw_stage", 1.0) >= 1.0 else
-                f" **Throws of curriculum stage {meta['throw_stage']:g}** (easier than the protocol's full ranges)."), "",
+                f" **Throws of curriculum stage {meta['throw_stage']:g}** (easier than the protocol's full ranges).")
+             + ("" if meta.get("overhand_share", 0.5) == 0.5 else
+                f" **Overhand share {meta['overhand_share']:g}** (the protocol's is 0.5)."), "",
              f"**Success: {_pct(rate_entry(res['successes'], res['episodes']))}** "
              f"({res['successes']} / {res['episodes']})", ""]
 
@@ -924,7 +928,7 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
     res["meta"] = {"split": env.cfg.split, "objects": list(env.object_names), "num_envs": env.num_envs,
                    "episodes_per_object": episodes_per_object, "env_steps": health["env_steps"],
                    "wall_s": time.time() - t0, "hold_steps": env.hold_steps, "throw_stage": env.throw_stage,
-                   **(meta or {})}
+                   "overhand_share": env.cfg.overhand_share, **(meta or {})}
     return res
 
 
@@ -1110,6 +1114,8 @@ def make_env_cfg(args: EvalArgs, split: str, toss_file: str | None = None, polic
     kw = dict(split=split, throw_curriculum=False, object_curriculum=False, seed=args.seed, toss_file=toss_file)
     if args.throw_stage < 1.0 and toss_file is None:  # the curriculum's ranges at that stage, its gate out of reach
         kw.update(throw_curriculum=True, throw_stage_start=args.throw_stage, throw_success_threshold=2.0)
+    if args.overhand_share is not None and toss_file is None:  # the benchmark tosses carry their own modes
+        kw["overhand_share"] = args.overhand_share
     if args.manifest and toss_file is None:  # the benchmark tosses name the project's objects: its own manifest
         kw["manifest"] = args.manifest
     if hasattr(policy, "env_overrides"):
@@ -1129,6 +1135,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if not 0.0 <= args.throw_stage <= 1.0:
         print(f"error: --throw-stage must be in [0, 1], got {args.throw_stage!r}", file=sys.stderr)
+        return 2
+    if args.overhand_share is not None and not 0.0 <= args.overhand_share <= 1.0:
+        print(f"error: --overhand-share must be in [0, 1], got {args.overhand_share!r}", file=sys.stderr)
         return 2
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     split = "novel" if args.novel else "train"

@@ -389,6 +389,21 @@ def test_throw_stage_evaluates_a_curriculum_stage_and_reports_reach(manifest, ev
     assert sum(e["episodes"] for e in res["per_flight"].values()) == res["episodes"]
 
 
+def test_overhand_share_evaluates_one_mode(manifest, ev_env, tmp_path, capsys):
+    ckpt = tmp_path / "tiny.pt"
+    tiny_checkpoint(ev_env, ckpt)
+    base = ["--checkpoint", str(ckpt), "--manifest", manifest, "--bench-tosses", "none", "--device", "cpu"]
+    assert ev.main(base + ["--overhand-share", "-0.1"]) == 2
+    assert "--overhand-share must be in [0, 1]" in capsys.readouterr().err
+    assert ev.main(base + ["--num-envs", "2", "--episodes-per-object", "2", "--overhand-share", "1",
+                           "--out", str(tmp_path / "over")]) == 0
+    res = json.loads((tmp_path / "over" / "results.json").read_text())
+    assert res["meta"]["overhand_share"] == 1.0
+    assert res["per_mode"]["overhand"]["episodes"] == res["episodes"] >= 4
+    assert res["per_mode"]["underhand"]["episodes"] == 0
+    assert "Overhand share 1" in (tmp_path / "over" / "results.md").read_text()
+
+
 def test_video_only_films_the_replayed_tosses(manifest, ev_env, tmp_path, capsys):
     from env import BENCHMARK_TOSSES
 
