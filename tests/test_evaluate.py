@@ -371,17 +371,23 @@ def test_cli_is_deterministic_given_the_seed(manifest, ev_env, tmp_path):
     assert a["episodes"] >= 2 and a["success_rate"] is not None
 
 
-def test_throw_stage_evaluates_a_curriculum_stage_and_reports_reach(manifest, ev_env, tmp_path, capsys):
+def evaluate_tiny(ev_env, manifest, tmp_path, capsys, flag: str, bad: str, good: str) -> dict:
+    """A tiny checkpoint evaluated with `flag`: the out-of-range value `bad` is refused with a clear error, then 2
+    worlds x 2 episodes per object run at `good`; returns results.json (results.md beside it in tmp_path / "ev")."""
     ckpt = tmp_path / "tiny.pt"
     tiny_checkpoint(ev_env, ckpt)
     base = ["--checkpoint", str(ckpt), "--manifest", manifest, "--bench-tosses", "none", "--device", "cpu"]
-    assert ev.main(base + ["--throw-stage", "1.5"]) == 2
-    assert "--throw-stage must be in [0, 1]" in capsys.readouterr().err
-    assert ev.main(base + ["--num-envs", "2", "--episodes-per-object", "2", "--throw-stage", "0",
-                           "--out", str(tmp_path / "s0")]) == 0
-    res = json.loads((tmp_path / "s0" / "results.json").read_text())
+    assert ev.main(base + [flag, bad]) == 2
+    assert f"{flag} must be in [0, 1]" in capsys.readouterr().err
+    assert ev.main(base + ["--num-envs", "2", "--episodes-per-object", "2", flag, good,
+                           "--out", str(tmp_path / "ev")]) == 0
+    return json.loads((tmp_path / "ev" / "results.json").read_text())
+
+
+def test_throw_stage_evaluates_a_curriculum_stage_and_reports_reach(manifest, ev_env, tmp_path, capsys):
+    res = evaluate_tiny(ev_env, manifest, tmp_path, capsys, "--throw-stage", "1.5", "0")
     assert res["meta"]["throw_stage"] == 0.0
-    assert "Throws of curriculum stage 0" in (tmp_path / "s0" / "results.md").read_text()
+    assert "Throws of curriculum stage 0" in (tmp_path / "ev" / "results.md").read_text()
     # the first stage's targets lie within ~15 cm of either start pose's palm centre: no episode in the far bins
     assert sum(e["episodes"] for e in res["per_reach"].values()) == res["episodes"] >= 4
     assert res["per_reach"]["0.2-0.3"]["episodes"] == res["per_reach"]["0.3-0.4"]["episodes"] == 0
@@ -390,18 +396,11 @@ def test_throw_stage_evaluates_a_curriculum_stage_and_reports_reach(manifest, ev
 
 
 def test_overhand_share_evaluates_one_mode(manifest, ev_env, tmp_path, capsys):
-    ckpt = tmp_path / "tiny.pt"
-    tiny_checkpoint(ev_env, ckpt)
-    base = ["--checkpoint", str(ckpt), "--manifest", manifest, "--bench-tosses", "none", "--device", "cpu"]
-    assert ev.main(base + ["--overhand-share", "-0.1"]) == 2
-    assert "--overhand-share must be in [0, 1]" in capsys.readouterr().err
-    assert ev.main(base + ["--num-envs", "2", "--episodes-per-object", "2", "--overhand-share", "1",
-                           "--out", str(tmp_path / "over")]) == 0
-    res = json.loads((tmp_path / "over" / "results.json").read_text())
+    res = evaluate_tiny(ev_env, manifest, tmp_path, capsys, "--overhand-share", "-0.1", "1")
     assert res["meta"]["overhand_share"] == 1.0
     assert res["per_mode"]["overhand"]["episodes"] == res["episodes"] >= 4
     assert res["per_mode"]["underhand"]["episodes"] == 0
-    assert "Overhand share 1" in (tmp_path / "over" / "results.md").read_text()
+    assert "Overhand share 1" in (tmp_path / "ev" / "results.md").read_text()
 
 
 def test_video_only_films_the_replayed_tosses(manifest, ev_env, tmp_path, capsys):
