@@ -124,6 +124,12 @@ def rate_entry(k: int, n: int) -> dict:
             "ci95": list(ci) if ci else None}
 
 
+def share_entry(count: int, total: int) -> dict:
+    """count as a share of total (e.g. one failure class of all failures), with its Wilson interval."""
+    return {"count": count, "share": count / total if total else None,
+            "ci95": list(wilson(count, total)) if total else None}
+
+
 def speed_bin_labels() -> list[str]:
     return [f"{lo:g}-{hi:g}" for lo, hi in SPEED_BINS]
 
@@ -607,9 +613,7 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
     n_fail = n - k
     res["failures"] = {"total": n_fail}
     for name in FAILURE_CLASSES:
-        c = int((outcome == name).sum())
-        res["failures"][name] = {"count": c, "share": c / n_fail if n_fail else None,
-                                 "ci95": list(wilson(c, n_fail)) if n_fail else None}
+        res["failures"][name] = share_entry(int((outcome == name).sum()), n_fail)
     res["failures"]["ricochet"]["bounced_away"] = int(((outcome == "ricochet") & records["bounced"]).sum())
     recaught = success & (records["phases"] >= 2)
     regrasped = success & (records["in_hand_entries"] >= 2)
@@ -653,9 +657,7 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
         n_mode = int(in_mode.sum())
         entry = {"episodes": n_mode}
         for name in ("success",) + FAILURE_CLASSES:
-            c = int((in_mode & (outcome == name)).sum())
-            entry[name] = {"count": c, "share": c / n_mode if n_mode else None,
-                           "ci95": list(wilson(c, n_mode)) if n_mode else None}
+            entry[name] = share_entry(int((in_mode & (outcome == name)).sum()), n_mode)
         touched = in_mode & measured
         entry["impact_angle_median"] = float(np.median(records["impact_angle"][touched])) if touched.any() else None
         res["outcome_per_mode"][mode_name] = entry
@@ -1133,12 +1135,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.policy not in POLICY_LOADERS:
         print(f"error: --policy must be one of {sorted(POLICY_LOADERS)}, got {args.policy!r}", file=sys.stderr)
         return 2
-    if not 0.0 <= args.throw_stage <= 1.0:
-        print(f"error: --throw-stage must be in [0, 1], got {args.throw_stage!r}", file=sys.stderr)
-        return 2
-    if args.overhand_share is not None and not 0.0 <= args.overhand_share <= 1.0:
-        print(f"error: --overhand-share must be in [0, 1], got {args.overhand_share!r}", file=sys.stderr)
-        return 2
+    for flag, value in (("--throw-stage", args.throw_stage), ("--overhand-share", args.overhand_share)):
+        if value is not None and not 0.0 <= value <= 1.0:
+            print(f"error: {flag} must be in [0, 1], got {value!r}", file=sys.stderr)
+            return 2
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     split = "novel" if args.novel else "train"
     out_dir = args.out or os.path.join("results", split)
