@@ -92,10 +92,11 @@ class CatchEnvCfg:
     curriculum_per_mode: bool = True  # underhand and overhand throws keep separate curricula (stage, objects, success
     #                                   rate): the first GPU run caught 60% of easy underhand throws and 0% of
     #                                   overhand ones, so a shared 0.6 gate never opened for either
-    # the overhand track's object and throw gates, in place of the two above (None: the same gates). The update-651
-    # teacher's overhand track still trains on 2 objects at stage 0 (success EMA 0.27 against the 0.6 object gate)
-    # while the protocol throws all 12 at the full ranges: 1.3% caught (results/teacher_s8_modes_cpu)
-    overhand_success_threshold: float | None = None
+    # the overhand track's object and throw gates, in place of the two above (None: the same gates). Under the 0.6
+    # gates the update-720 teacher's overhand track still trained on 2 objects at stage 0 (success EMA 0.27) while the
+    # protocol throws all 12 at the full ranges: 2.1% caught. 80 updates at 0.2 unlocked all 12 objects and reached
+    # stage 0.4; overhand catches on the protocol 2.1% -> 11.5% (docs/benchmarks.md, tenth session)
+    overhand_success_threshold: float | None = 0.2
     # --- timing (paper: ~190 ms latency)
     physics_dt: float = 0.0025  # s; 9 m/s x 2.5 ms = 22 mm per step, under a phalanx's 22 mm (tests/test_env.py)
     substeps: int = 8  # physics steps per control step: 20 ms control period, 50 Hz policy

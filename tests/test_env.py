@@ -398,6 +398,7 @@ def test_the_overhand_track_can_have_its_own_gate(catch_env, monkeypatch):
     monkeypatch.setattr(env.cfg, "curriculum_ema", 1.0)  # the EMA is the last rate
     monkeypatch.setattr(env.cfg, "throw_success_threshold", 0.5)
     monkeypatch.setattr(env.cfg, "object_success_threshold", 0.6)
+    monkeypatch.setattr(env.cfg, "overhand_success_threshold", None)
     assert env._advance(1, 64, 0.3)[:2] == (0.0, all_objects - 1)  # the shared gates: nothing opens at 0.3
     monkeypatch.setattr(env.cfg, "overhand_success_threshold", 0.25)
     assert env._advance(1, 64, 0.3)[:2] == (0.0, all_objects)  # overhand: its next object unlocks at 0.3 > 0.25
