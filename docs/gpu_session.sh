@@ -83,7 +83,8 @@ resume_from() {  # resume_from SRC RUN MORE COMMITTED LOG FILE...: into RUN, a r
     # (the committed COMMITTED's log is LOG); prints the --max-minutes that gives MORE minutes beyond the time it used
     local src=$1 run=$2 more=$3 committed=$4 log_csv=$5; shift 5
     mkdir -p "$run"
-    if [ -d "$ORIG/$src" ]; then for f in "$@"; do cp "$ORIG/$src/$f" "$run/"; done
+    # (a folder's optional files may be missing: the checkpoint holds the config; a missing checkpoint fails below)
+    if [ -d "$ORIG/$src" ]; then for f in "$@"; do if [ -e "$ORIG/$src/$f" ]; then cp "$ORIG/$src/$f" "$run/"; fi; done
     else cp "$ORIG/$src" "$run/checkpoint.pt"; [ "$src" = "$committed" ] && cp "$log_csv" "$run/progress.csv"; fi
     python3 -c "from models import load_checkpoint; print(load_checkpoint('$run/checkpoint.pt', 'cpu', ('wall_s',))['wall_s'] / 60 + $more)"
 }
