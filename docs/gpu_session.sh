@@ -4,7 +4,7 @@
 #     bash docs/gpu_session.sh            # ~27 min on one H100/H200 (the first stage pays the ~4 min cold compile)
 # Everything lands in $JOB (default /tmp/job): log.txt, update_bench.jsonl, env_bench.jsonl, the teacher (and
 # student) run folders, evaluation results, and results.tar.gz holding all the small files.
-# Stages: (1) the PPO update's RNN pass, step loop vs segments -> pick the faster; (2) the environment under the
+# Stages: (0) optional, the committed teacher on the protocol before anything else (PRE_EVAL=1); (1) the PPO update's RNN pass, step loop vs segments -> pick the faster; (2) the environment under the
 # committed teacher (in-hand contact load), eager vs captured refresh -> pick the faster; (2b) optional A/B of two
 # fresh teachers, joint-space vs palm-space arm actions (ARM_AB_MIN); (3) teacher training (TEACHER_MIN=0: none);
 # (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) the kernel cache packed for
@@ -50,6 +50,8 @@ UPDATE_BENCH=${UPDATE_BENCH:-1}  # 0: skip stage 1 and train with the segment RN
 PLAIN_BENCH=${PLAIN_BENCH:-1}  # 0: skip stage 8
 VIDEO=${VIDEO:-1}  # 0: no GIF of the teacher's catches
 NOVEL_EVAL=${NOVEL_EVAL:-1}  # 0: skip the teacher's evaluation on the novel objects
+PRE_EVAL=${PRE_EVAL:-0}  # 1: first of all, the committed checkpoints/teacher.pt on the protocol (results/teacher_pre):
+#                           its GPU number then survives a machine taken back later (the tenth session's was, mid-evaluation)
 STUDENT_EVAL=${STUDENT_EVAL:-}  # a student checkpoint to evaluate after the teacher (e.g. checkpoints/student.pt)
 mkdir -p "$JOB"
 export PYTHONUNBUFFERED=1
@@ -122,6 +124,13 @@ if [ -n "${WARP_CACHE_TAR:-}" ] && ls $WARP_CACHE_TAR > /dev/null 2>&1; then  # 
 fi  # the cold compile
 log "start"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >> "$JOB/log.txt" 2>&1
 python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton", newton.__version__, "torch", torch.__version__)' >> "$JOB/log.txt" 2>&1
+
+if [ "$PRE_EVAL" = 1 ]; then
+    log "before training: the committed teacher on the protocol (training objects)"
+    run timeout 300 python3 evaluate.py --checkpoint checkpoints/teacher.pt --out results/teacher_pre \
+        --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+    pack  # results.tar.gz holds it from now on
+fi
 
 if [ "$UPDATE_BENCH" = 1 ]; then
     log "PPO update network pass: step loop vs segments"

@@ -1,14 +1,17 @@
 """docs/gpu_session.sh, the procedure every GPU session runs, dry-run on the CPU with a few worlds.
 
 A GPU session is scarce (30 device-minutes, starts that fail) and a broken stage costs the whole of it, so the
-resume-and-evaluate path it uses is run here end to end: the committed teacher resumed for two updates, the kernel
-cache packed once the first of them is logged, the slimmed checkpoint and the evaluation written.
+resume-and-evaluate path it uses is run here end to end: the committed teacher evaluated first (PRE_EVAL), then
+resumed for two updates, the kernel cache packed once the first of them is logged, the slimmed checkpoint and the
+evaluation written.
 """
 
 import csv
+import json
 import os
 import shutil
 import subprocess
+import tarfile
 
 import pytest
 
@@ -25,7 +28,7 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     job, copy = tmp_path / "job", tmp_path / "repo"
     env = dict(os.environ, JOB=str(job), COPY_TO=str(copy), TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8",
                UPDATE_BENCH="0", CAPTURE_BENCH="0", PLAIN_BENCH="0", SOLVER_BENCH="0", VIDEO="0", NOVEL_EVAL="0",
-               EVAL_ENVS="4", EVAL_EPISODES="1",
+               EVAL_ENVS="4", EVAL_EPISODES="1", PRE_EVAL="1",
                TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}")
     done = subprocess.run(["bash", "docs/gpu_session.sh"], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=900)
@@ -43,5 +46,11 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     assert packed < evaluation
     assert (job / "warp_cache.part.00").stat().st_size > 0
     assert "Success:" in (copy / "results/teacher_train/results.md").read_text()
+    # the committed teacher was evaluated before any training, and its report is in the packed results from then on
+    pre, training = log.index("before training: the committed teacher on the protocol"), log.index("teacher training")
+    assert pre < training
+    assert json.load(open(copy / "results/teacher_pre/results.json"))["meta"]["checkpoint"] == "checkpoints/teacher.pt"
+    with tarfile.open(job / "results.tar.gz") as packed_results:
+        assert "results/teacher_pre/results.md" in packed_results.getnames()
     # the committed checkpoint itself was left alone: the script slims into its private copy
     assert open(committed, "rb").read() == committed_bytes
