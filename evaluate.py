@@ -702,7 +702,10 @@ def _share(value, ci) -> str:
 
 
 def write_markdown(res: dict, path: str) -> None:
+    from env import CatchEnvCfg  # (imported by the evaluation that made res already)
+
     meta = res["meta"]
+    protocol_share = CatchEnvCfg.overhand_share
     lines = [f"# Catching evaluation: {meta['split']} objects", "",
              f"`{meta['command']}` · device: {meta['device_name']} · {meta['date']} · git {meta['git_commit'][:10]}",
              "",
@@ -711,8 +714,8 @@ def write_markdown(res: dict, path: str) -> None:
              f"{meta['wall_s']:.0f} s. Rates: Wilson 95% intervals in brackets."
              + ("" if meta.get("throw_stage", 1.0) >= 1.0 else
                 f" **Throws of curriculum stage {meta['throw_stage']:g}** (easier than the protocol's full ranges).")
-             + ("" if meta.get("overhand_share", 0.5) == 0.5 else
-                f" **Overhand share {meta['overhand_share']:g}** (the protocol's is 0.5)."), "",
+             + ("" if meta.get("overhand_share", protocol_share) == protocol_share else
+                f" **Overhand share {meta['overhand_share']:g}** (the protocol's is {protocol_share:g})."), "",
              f"**Success: {_pct(rate_entry(res['successes'], res['episodes']))}** "
              f"({res['successes']} / {res['episodes']})", ""]
 

@@ -107,6 +107,11 @@ pack_cache_after_first_update() {  # in the background: once the teacher's CSV g
     [ "$(lines "$csv")" -gt "$rows" ] || return 0
     pack_cache; echo "=== $(date +%T) kernel cache packed after the first update" >> "$JOB/log.txt"
 }
+protocol_eval() {  # protocol_eval SECONDS FLAGS...: evaluate.py at the protocol's size (EVAL_ENVS worlds, EVAL_EPISODES
+    # episodes per object), logged through run
+    local limit=$1; shift
+    run timeout "$limit" python3 evaluate.py --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" "$@"
+}
 faster() {  # faster FILE KEY: 1 when the last JSON line of FILE beats the one before it on KEY by more than 5%
     python3 - "$@" <<'EOF'
 import json, sys
@@ -127,8 +132,7 @@ python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton"
 
 if [ "$PRE_EVAL" = 1 ]; then
     log "before training: the committed teacher on the protocol (training objects)"
-    run timeout 300 python3 evaluate.py --checkpoint checkpoints/teacher.pt --out results/teacher_pre \
-        --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+    protocol_eval 300 --checkpoint checkpoints/teacher.pt --out results/teacher_pre
     pack  # results.tar.gz holds it from now on
 fi
 
@@ -195,13 +199,12 @@ EOF
 cp checkpoints/teacher.pt "$JOB/" 2>/dev/null; cp runs/teacher/checkpoint.pt "$JOB/teacher_full.pt" 2>/dev/null
 
 log "teacher evaluation: training objects"
-run timeout 240 python3 evaluate.py --checkpoint checkpoints/teacher.pt --out results/teacher_train \
-    --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" $([ "$VIDEO" = 1 ] && echo --video results/teacher_train/catches.gif)
+protocol_eval 240 --checkpoint checkpoints/teacher.pt --out results/teacher_train \
+    $([ "$VIDEO" = 1 ] && echo --video results/teacher_train/catches.gif)
 cp results/teacher_train/results.md results/teacher_train.md 2>/dev/null  # the report the README links
 if [ "$NOVEL_EVAL" = 1 ]; then
     log "teacher evaluation: novel objects"
-    run timeout 240 python3 evaluate.py --checkpoint checkpoints/teacher.pt --novel --out results/teacher_novel \
-        --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+    protocol_eval 240 --checkpoint checkpoints/teacher.pt --novel --out results/teacher_novel
     cp results/teacher_novel/results.md results/teacher_novel.md 2>/dev/null
 fi
 fi  # TEACHER_MIN
@@ -222,8 +225,7 @@ if [ "$STUDENT_MIN" != 0 ]; then
     fi
     cp runs/student/checkpoint.pt "$JOB/student.pt" 2>/dev/null
     log "student evaluation: training objects"
-    run timeout 240 python3 evaluate.py --policy student --checkpoint runs/student/checkpoint.pt \
-        --out results/student_train --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+    protocol_eval 240 --policy student --checkpoint runs/student/checkpoint.pt --out results/student_train
     cp results/student_train/results.md results/student_train.md 2>/dev/null
 fi
 
@@ -233,8 +235,7 @@ pack_cache
 
 if [ -n "$STUDENT_EVAL" ]; then
     log "student evaluation: $STUDENT_EVAL on training objects"
-    run timeout 300 python3 evaluate.py --policy student --checkpoint "$ORIG/$STUDENT_EVAL" \
-        --out results/student_train --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES"
+    protocol_eval 300 --policy student --checkpoint "$ORIG/$STUDENT_EVAL" --out results/student_train
     cp results/student_train/results.md results/student_train.md 2>/dev/null
 fi
 
