@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from assets.make_objects import generate, load_manifest  # noqa: E402
+from assets.make_objects import MAX_HULL_VERTS, generate, load_manifest  # noqa: E402
 
 OBJ_DIR = ROOT / "assets" / "objects"
 MANIFEST = OBJ_DIR / "manifest.json"
@@ -241,14 +241,26 @@ def test_sizes_masses_and_offcentre_com(manifest):
         assert bb[2] / bb[0] > 10, n
 
 
-def test_regeneration_is_byte_identical(tmp_path):
+def test_regeneration_reproduces_the_committed_objects(tmp_path):
+    """`python assets/make_objects.py` rebuilds the committed library: every file byte for byte, except that a
+    collision hull simplified to the 64-vertex cap may pick other vertices under another numpy/scipy build (LAPACK's
+    eigenvectors and qhull steer the greedy pick; seen with numpy 2.4.6 / scipy 1.17.1): such a hull must still be
+    convex, within the cap, and the same solid to 0.5% of volume and 1 mm of extent."""
     out = tmp_path / "objects"
     generate(out)
     new = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
     old = sorted(p.relative_to(OBJ_DIR) for p in OBJ_DIR.rglob("*") if p.is_file())
     assert new == old, "the committed file set differs from a fresh generation"
     for rel in new:
-        assert (out / rel).read_bytes() == (OBJ_DIR / rel).read_bytes(), str(rel)
+        fresh, committed = (out / rel).read_bytes(), (OBJ_DIR / rel).read_bytes()
+        if fresh == committed:
+            continue
+        assert rel.parts[0] == "collision" and rel.suffix == ".obj", f"{rel} differs from a fresh generation"
+        a = trimesh.load(out / rel, process=False)
+        b = trimesh.load(OBJ_DIR / rel, process=False)
+        assert len(a.vertices) <= MAX_HULL_VERTS and a.is_convex, rel
+        assert abs(a.volume / b.volume - 1) < 5e-3, (rel, a.volume, b.volume)
+        assert np.abs(a.bounds - b.bounds).max() < 1e-3, (rel, a.bounds, b.bounds)
 
 
 def test_total_asset_size():
