@@ -210,6 +210,24 @@ def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     return env
 
 
+CURRICULUM_KEYS = ("throw_stage", "objects_unlocked", "success_ema", "stage_episodes")  # of CatchEnv.state_dict()
+
+
+def freeze_curricula_at_teacher(env, teacher_env_state: dict, verbose: bool = True) -> None:
+    """After a resume: the curricula back at the teacher's stages, the student's toss RNG and counters kept. A student
+    saved with one teacher and resumed with a newer one (checkpoints/teacher.pt replaced) then trains on the throws
+    and objects the new teacher reached, not on the old teacher's stages saved with the student."""
+    state = env.state_dict()
+    saved = {k: state[k] for k in CURRICULUM_KEYS}
+    state.update({k: teacher_env_state[k] for k in CURRICULUM_KEYS if k in teacher_env_state})
+    env.load_state_dict(state)
+    now = {k: env.state_dict()[k] for k in CURRICULUM_KEYS}
+    if verbose and (now["throw_stage"], now["objects_unlocked"]) != (saved["throw_stage"], saved["objects_unlocked"]):
+        print(f"note: the teacher's curricula (throw stages {now['throw_stage']}, objects {now['objects_unlocked']}, "
+              f"[underhand, overhand]) replace the resumed student's ({saved['throw_stage']}, "
+              f"{saved['objects_unlocked']}): it was distilled from another teacher", file=sys.stderr)
+
+
 def make_buffer(cfg: StudentCfg, env, student: StudentPolicy, critic: StudentCritic | None = None) -> dict:
     """Rollout storage: (T, N, ...) tensors on the env's device, allocated once and written by step index. With a
     critic (ppo_coef > 0) also what the PPO term needs."""
@@ -473,6 +491,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     counters = dict(COUNTERS)
     if resume:
         counters = restore_checkpoint(resume, cfg.resume, student, optimizer, env, gen, critic, critic_optimizer)
+        if "env" in teacher_payload:
+            freeze_curricula_at_teacher(env, teacher_payload["env"], main_rank)
         if rank > 0:  # the checkpoint holds rank 0's env RNG: the others draw tosses of their own
             env.gen.manual_seed(cfg.seed + rank + 7919 * counters["update"])
     teacher_std = torch.exp(teacher._log_std()).detach()  # state-independent sigma of the teacher, (A,)

@@ -75,7 +75,7 @@ class TeacherCfg:
     bounds_loss_coef: float = 1e-4  # penalty on action means beyond +-bounds_soft_limit; rl_games bounds_loss_coef 1e-4
     bounds_soft_limit: float = 1.1  # rl_games soft_bound 1.1 (actions are clipped to [-1, 1] anyway)
     max_grad_norm: float = 1.0  # global gradient-norm clip; rl_games grad_norm 1, rsl_rl 1
-    lr: float = 5e-4  # initial Adam lr; rl_games AllegroHand 5e-4
+    lr: float = 5e-4  # initial Adam lr; rl_games AllegroHand 5e-4. A resume continues the checkpoint's own (adapted) lr
     lr_schedule: str = "adaptive"  # "adaptive": KL-driven (rl_games AdaptiveScheduler) | "fixed"
     desired_kl: float = 0.016  # target KL(old||new) per update epoch; rl_games kl_threshold 0.016
     lr_factor: float = 1.5  # lr /= this when KL > 2*desired_kl, *= this when KL < desired_kl/2; rl_games 1.5
@@ -96,7 +96,8 @@ class TeacherCfg:
 CHECKPOINT_FORMAT = TEACHER_FORMAT
 CHECKPOINT_KEYS = ("format", "agent", "model", "optimizer", "env", "update", "env_steps", "wall_s", "rng", "config")
 # what --resume needs: a committed checkpoint (checkpoints/teacher.pt) is slimmed of the optimiser and the RNG states, and
-# resuming it restarts Adam at --lr and the RNGs from --seed (the adaptive lr finds its level again in a few updates)
+# resuming it restarts Adam's moments at the saved KL-adapted lr ("lr"; --lr for a checkpoint older than that key)
+# and the RNGs from --seed
 RESUME_KEYS = tuple(k for k in CHECKPOINT_KEYS if k not in ("optimizer", "rng"))
 
 
@@ -451,6 +452,7 @@ def make_checkpoint(cfg: TeacherCfg, agent: ActorCritic, optimizer, env, shuffle
         "agent": agent.state_dict(),  # networks + obs/value normalisers (buffers)
         "model": agent.describe(),  # obs_dims, num_actions, ActorCriticCfg: rebuild with ActorCritic.from_description
         "optimizer": optimizer.state_dict(),  # includes the current (KL-adapted) lr
+        "lr": float(optimizer.param_groups[0]["lr"]),  # that lr again, for a slimmed checkpoint (no optimiser)
         "env": env.state_dict(),  # curricula, env RNG
         "update": int(counters["update"]),
         "env_steps": int(counters["env_steps"]),
@@ -471,6 +473,10 @@ def restore_checkpoint(payload: dict, path: str, agent: ActorCritic, optimizer, 
     load_state_checked(agent, payload["agent"], path, "agent")
     if "optimizer" in payload:  # absent from a slimmed checkpoint (RESUME_KEYS): Adam starts afresh
         load_state_checked(optimizer, payload["optimizer"], path, "optimizer")
+    elif "lr" in payload:  # ...at the KL-adapted lr it stopped at, as the full optimiser state would (not at --lr:
+        # fresh Adam moments at the initial 5e-4 push every weight by ~lr in the first step, a KL spike)
+        for group in optimizer.param_groups:
+            group["lr"] = float(payload["lr"])
     try:
         env.load_state_dict(payload["env"])
     except Exception as e:
@@ -645,8 +651,9 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
     seed_everything(cfg.seed + rank)  # each rank its own action noise and env RNG
     resume = load_checkpoint(cfg.resume, cfg.device, RESUME_KEYS) if cfg.resume else None  # each rank loads it
     if resume is not None and main_rank and not {"optimizer", "rng"} <= set(resume):
+        restart_lr = f"its saved lr {resume['lr']:g}" if "lr" in resume and "optimizer" not in resume else f"--lr {cfg.lr:g}"
         print(f"WARNING: {cfg.resume} holds no {' or '.join(k for k in ('optimizer', 'rng') if k not in resume)} state "
-              f"(a slimmed checkpoint): Adam restarts at --lr {cfg.lr:g} and the random streams from --seed "
+              f"(a slimmed checkpoint): Adam restarts at {restart_lr} and the random streams from --seed "
               f"{cfg.seed}; the counters, curricula and curves continue", file=sys.stderr)
     if resume is not None:
         run_dir = os.path.dirname(os.path.abspath(cfg.resume))

@@ -411,6 +411,30 @@ def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path):
                                                         "loss/imitation_ema", "policy/std"))
 
 
+def test_a_student_resumed_with_a_newer_teacher_takes_the_teachers_curricula(depth_env_small, tmp_path, capsys,
+                                                                                request):
+    """checkpoints/teacher.pt is replaced by a better teacher, then a committed student is resumed: it must train on
+    the throws the new teacher reached, not on the old teacher's stages saved in the student's checkpoint."""
+    env = depth_env_small
+    env_state = env.state_dict()
+    request.addfinalizer(lambda: env.load_state_dict(env_state))  # the module's env: put its curricula back
+    teacher = tiny_teacher(env.obs_dims)
+    old_teacher = {"config": {}, "env": {**env_state, "throw_stage": [0.1, 0.0]}}
+    env.load_state_dict(old_teacher["env"])  # as make_env would have set it from the old teacher
+    cfg = ts.StudentCfg(name="s", log_dir=str(tmp_path), device="cpu", num_envs=2, num_minibatches=1, horizon=4,
+                        seq_len=2, depth_width=DEPTH[2], depth_height=DEPTH[1], max_minutes=None, max_updates=1,
+                        checkpoint_every=1, net=TINY_STUDENT)
+    first = ts.train(cfg, env=env, teacher=teacher, teacher_payload=old_teacher)
+    assert load_checkpoint(first["checkpoint"])["env"]["throw_stage"] == pytest.approx([0.1, 0.0])
+    new_teacher = {"config": {}, "env": {**env_state, "throw_stage": [0.8, 0.5]}}
+    capsys.readouterr()
+    second = ts.train(dataclasses.replace(cfg, max_updates=2, resume=first["checkpoint"]), env=env, teacher=teacher,
+                      teacher_payload=new_teacher)
+    assert second["update"] == 2 and "replace the resumed student's" in capsys.readouterr().err
+    assert env.state_dict()["throw_stage"] == pytest.approx([0.8, 0.5])  # frozen there during the resumed update
+    assert load_checkpoint(second["checkpoint"])["env"]["throw_stage"] == pytest.approx([0.8, 0.5])
+
+
 def test_the_student_trains_on_the_teachers_env_settings(depth_env_small):
     """A teacher trained with --env.<field> choices: the student's env takes them over, with its depth camera on and
     the curricula frozen at the teacher's stages."""

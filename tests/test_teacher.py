@@ -326,7 +326,8 @@ def test_resume_continues_counters_csv_and_budget(tiny_env, tmp_path):
 
 
 def test_resume_from_a_slimmed_checkpoint_continues_with_a_fresh_optimiser(tiny_env, tmp_path, capsys, request):
-    """checkpoints/teacher.pt is committed without the optimiser and RNG states: --resume still continues the run."""
+    """checkpoints/teacher.pt is committed without the optimiser and RNG states: --resume still continues the run,
+    with fresh Adam moments at the lr the run had adapted to (not the initial --lr)."""
     cfg = small_cfg(tmp_path, max_updates=2)
     env_state = tiny_env.state_dict()  # the session's env: its curricula are put back afterwards
     request.addfinalizer(lambda: tiny_env.load_state_dict(env_state))
@@ -337,15 +338,18 @@ def test_resume_from_a_slimmed_checkpoint_continues_with_a_fresh_optimiser(tiny_
     slim_path = slim_dir / "checkpoint.pt"
     slim = {k: v for k, v in full.items() if k not in ("optimizer", "rng")}
     slim["env"] = {**full["env"], "throw_stage": [0.3, 0.2]}  # a curriculum state the resume must pick up
+    assert full["lr"] == full["optimizer"]["param_groups"][0]["lr"]
+    slim["lr"] = 3e-5  # the KL-adapted lr the run stopped at (fixed schedule below: it must stay exactly there)
     save_checkpoint(str(slim_path), slim)
     capsys.readouterr()
-    second = tt.train(dataclasses.replace(cfg, max_updates=3, resume=str(slim_path)), env=tiny_env)
-    assert "holds no optimizer or rng state" in capsys.readouterr().err
+    second = tt.train(dataclasses.replace(cfg, max_updates=3, resume=str(slim_path), lr_schedule="fixed"), env=tiny_env)
+    err = capsys.readouterr().err
+    assert "holds no optimizer or rng state" in err and "its saved lr 3e-05" in err
     assert second["update"] == 3 and second["env_steps"] == 3 * cfg.horizon * cfg.num_envs
     assert second["wall_s"] > first["wall_s"]
     payload = load_checkpoint(second["checkpoint"], "cpu", tt.CHECKPOINT_KEYS)  # a full checkpoint again
     assert payload["env"]["throw_stage"] == pytest.approx([0.3, 0.2])  # the curricula continued from the file
-    assert payload["optimizer"]["param_groups"][0]["lr"] > 0
+    assert payload["optimizer"]["param_groups"][0]["lr"] == payload["lr"] == 3e-5  # not cfg.lr's 5e-4
     moved = [k for k, v in payload["agent"].items() if v.is_floating_point() and not torch.equal(v, full["agent"][k])]
     assert "action_mean.weight" in moved  # it trained from the saved weights
 
