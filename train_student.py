@@ -221,7 +221,7 @@ def freeze_curricula_at_teacher(env, teacher_env_state: dict, verbose: bool = Tr
     saved = {k: state[k] for k in CURRICULUM_KEYS}
     state.update({k: teacher_env_state[k] for k in CURRICULUM_KEYS if k in teacher_env_state})
     env.load_state_dict(state)
-    now = {k: env.state_dict()[k] for k in CURRICULUM_KEYS}
+    now = env.state_dict()  # (as loaded: an old single-number curriculum becomes one per mode)
     if verbose and (now["throw_stage"], now["objects_unlocked"]) != (saved["throw_stage"], saved["objects_unlocked"]):
         print(f"note: the teacher's curricula (throw stages {now['throw_stage']}, objects {now['objects_unlocked']}, "
               f"[underhand, overhand]) replace the resumed student's ({saved['throw_stage']}, "

@@ -20,8 +20,9 @@ The output is byte-for-byte reproducible with the same numpy/scipy builds: fixed
 manifest floats rounded to 6 significant digits, sorted JSON keys, no timestamps.  Under other
 builds a hull simplified to the 64-vertex cap may pick other vertices (LAPACK's eigenvectors and
 qhull steer the greedy pick): numpy 2.4.6 / scipy 1.17.1 changed 4 of them, each the same solid
-to 0.13% of volume and 0.7 mm of extent (tests/test_objects.py checks that bound).  Stale *.obj files in the three mesh
-folders of <out> are removed, so the folder always mirrors the current library.
+to 0.13% of volume and 0.7 mm of extent (tests/test_objects.py checks that bound).  Stale *.obj
+files in the three mesh folders of <out> are removed, so the folder always mirrors the current
+library.
 
 Object frame: the origin is the centre of the visual mesh's axis-aligned bounding box; all
 geometry (visual, parts, collision) is expressed in that frame.  Units are SI (m, kg, kg*m^2).
