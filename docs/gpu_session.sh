@@ -27,7 +27,7 @@ TEACHER_EXTRA=${TEACHER_EXTRA:-}  # more train_teacher.py flags
 TEACHER_RESUME=${TEACHER_RESUME:-}  # a teacher to continue: a run folder (checkpoint.pt, progress.csv, config.json;
 #                                    carried: runs/ is git-ignored) or a checkpoint file, e.g. checkpoints/teacher.pt
 #                                    (committed, slimmed: Adam restarts at its saved "lr", or at --lr for one saved before
-#                                    that key, as the earlier update-800 one was: TEACHER_EXTRA="--lr <its last lr>");
+#                                    that key, as the earlier update-800 one was: TEACHER_EXTRA="--lr <its last lr>";
 #                                    its log continues from docs/teacher_progress.csv);
 #                                    TEACHER_MIN is then added to the wall clock it has already used
 ARM_AB_MIN=${ARM_AB_MIN:-0}  # >0: before the main teacher, two fresh teachers of this many minutes each, joint-space
