@@ -13,6 +13,8 @@
 # On a lent machine that can be taken back mid-run (it happened twice in the fifth session, and everything not yet
 # fetched was lost): start this in the background (setsid nohup ... &), then poll every ~90 s with a command that
 # copies runs/teacher*/checkpoint.pt and progress.csv (checkpoints every 20 updates, ~60 s) and $JOB/log.txt out.
+# The thirteenth session lost two machines 2 and 4 minutes into training, with polls 110-150 s apart: the first poll
+# soon after the first checkpoint (~60 s past the first update), and none longer than ~90 s.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
