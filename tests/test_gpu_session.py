@@ -54,3 +54,37 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
         assert "results/teacher_pre/results.md" in packed_results.getnames()
     # the committed checkpoint itself was left alone: the script slims into its private copy
     assert open(committed, "rb").read() == committed_bytes
+
+
+@pytest.mark.skipif(shutil.which("xz") is None, reason="the script packs its results with xz")
+def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
+    """The student-only session (TEACHER_MIN=0, STUDENT_RESUME): the committed student, distilled from an older
+    teacher, continues its counters and log under the committed teacher's curricula, and is evaluated."""
+    from models import load_checkpoint
+
+    committed = os.path.join(ROOT, "checkpoints/student.pt")
+    first = load_checkpoint(committed, "cpu", ("update",))["update"]
+    committed_bytes = open(committed, "rb").read()
+    job, copy = tmp_path / "job", tmp_path / "repo"
+    env = dict(os.environ, JOB=str(job), COPY_TO=str(copy), TEACHER_MIN="0", STUDENT_MIN="5",
+               STUDENT_RESUME="checkpoints/student.pt", UPDATE_BENCH="0", CAPTURE_BENCH="0", PLAIN_BENCH="0",
+               SOLVER_BENCH="0", VIDEO="0", NOVEL_EVAL="0", EVAL_ENVS="4", EVAL_EPISODES="1",
+               STUDENT_EXTRA=f"--device cpu --num-envs 4 --num-minibatches 1 --max-updates {first + 2}")
+    done = subprocess.run(["bash", "docs/gpu_session.sh"], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=900)
+    log = (job / "log.txt").read_text()
+    assert done.returncode == 0, log[-3000:]
+    assert "teacher training" not in log  # TEACHER_MIN=0: no teacher this session
+
+    with open(copy / "runs/student/progress.csv", newline="") as f:
+        updates = [int(float(r["update"])) for r in csv.DictReader(f)]
+    assert updates[-3:] == [first, first + 1, first + 2], updates[-5:]
+    assert updates[0] == 1  # the committed student's log carried on, not restarted
+    teacher_env = load_checkpoint(os.path.join(ROOT, "checkpoints/teacher.pt"), "cpu", ("env",))["env"]
+    student = load_checkpoint(str(job / "student.pt"), "cpu", ("update", "env"))
+    assert student["update"] == first + 2
+    # the student now throws at the newer teacher's stages, whatever it was distilled at before
+    assert student["env"]["throw_stage"] == teacher_env["throw_stage"]
+    assert student["env"]["objects_unlocked"] == teacher_env["objects_unlocked"]
+    assert "Success:" in (copy / "results/student_train/results.md").read_text()
+    assert open(committed, "rb").read() == committed_bytes
