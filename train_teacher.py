@@ -652,7 +652,8 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
     resume = load_checkpoint(cfg.resume, cfg.device, RESUME_KEYS) if cfg.resume else None  # each rank loads it
     if resume is not None and main_rank and not {"optimizer", "rng"} <= set(resume):
         restart_lr = f"its saved lr {resume['lr']:g}" if "lr" in resume else f"--lr {cfg.lr:g}"
-        restarts = {"optimizer": f"Adam restarts at {restart_lr}", "rng": f"the random streams restart from --seed {cfg.seed}"}
+        restarts = {"optimizer": f"Adam restarts at {restart_lr}",
+                    "rng": f"the random streams restart from --seed {cfg.seed}"}
         missing = [k for k in restarts if k not in resume]
         print(f"WARNING: {cfg.resume} holds no {' or '.join(missing)} state (a slimmed checkpoint): "
               f"{' and '.join(restarts[k] for k in missing)}; the counters, curricula and curves continue", file=sys.stderr)

@@ -16,6 +16,26 @@ import tarfile
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# every stage a dry run leaves out: the benchmarks, the GIF and the novel-object evaluation
+STAGES_OFF = dict(UPDATE_BENCH="0", CAPTURE_BENCH="0", PLAIN_BENCH="0", SOLVER_BENCH="0", VIDEO="0", NOVEL_EVAL="0")
+
+
+def run_session(tmp_path, **settings) -> tuple:
+    """docs/gpu_session.sh with STAGES_OFF, a 4-world, 1-episode evaluation and `settings`; returns (job folder,
+    private copy, log text) once it has exited 0."""
+    job, copy = tmp_path / "job", tmp_path / "repo"
+    env = dict(os.environ, JOB=str(job), COPY_TO=str(copy), EVAL_ENVS="4", EVAL_EPISODES="1", **STAGES_OFF,
+               **settings)
+    done = subprocess.run(["bash", "docs/gpu_session.sh"], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=900)
+    log = (job / "log.txt").read_text()
+    assert done.returncode == 0, log[-3000:]
+    return job, copy, log
+
+
+def logged_updates(csv_path) -> list[int]:
+    with open(csv_path, newline="") as f:
+        return [int(float(r["update"])) for r in csv.DictReader(f)]
 
 
 @pytest.mark.skipif(shutil.which("xz") is None, reason="the script packs its results with xz")
@@ -25,19 +45,11 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     committed = os.path.join(ROOT, "checkpoints/teacher.pt")
     first = load_checkpoint(committed, "cpu", ("update",))["update"]
     committed_bytes = open(committed, "rb").read()
-    job, copy = tmp_path / "job", tmp_path / "repo"
-    env = dict(os.environ, JOB=str(job), COPY_TO=str(copy), TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8",
-               UPDATE_BENCH="0", CAPTURE_BENCH="0", PLAIN_BENCH="0", SOLVER_BENCH="0", VIDEO="0", NOVEL_EVAL="0",
-               EVAL_ENVS="4", EVAL_EPISODES="1", PRE_EVAL="1",
-               TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}")
-    done = subprocess.run(["bash", "docs/gpu_session.sh"], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=900)
-    log = (job / "log.txt").read_text()
-    assert done.returncode == 0, log[-3000:]
+    job, copy, log = run_session(tmp_path, TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8", PRE_EVAL="1",
+                                 TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}")
 
     # the run continued the committed teacher's counters and log, and was slimmed into the private copy
-    with open(copy / "runs/teacher/progress.csv", newline="") as f:
-        updates = [int(float(r["update"])) for r in csv.DictReader(f)]
+    updates = logged_updates(copy / "runs/teacher/progress.csv")
     assert updates[-3:] == [first, first + 1, first + 2], updates[-5:]
     slim = load_checkpoint(str(copy / "checkpoints/teacher.pt"), "cpu", ("update",))
     assert slim["update"] == first + 2 and "optimizer" not in slim
@@ -65,19 +77,12 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     committed = os.path.join(ROOT, "checkpoints/student.pt")
     first = load_checkpoint(committed, "cpu", ("update",))["update"]
     committed_bytes = open(committed, "rb").read()
-    job, copy = tmp_path / "job", tmp_path / "repo"
-    env = dict(os.environ, JOB=str(job), COPY_TO=str(copy), TEACHER_MIN="0", STUDENT_MIN="5",
-               STUDENT_RESUME="checkpoints/student.pt", UPDATE_BENCH="0", CAPTURE_BENCH="0", PLAIN_BENCH="0",
-               SOLVER_BENCH="0", VIDEO="0", NOVEL_EVAL="0", EVAL_ENVS="4", EVAL_EPISODES="1",
-               STUDENT_EXTRA=f"--device cpu --num-envs 4 --num-minibatches 1 --max-updates {first + 2}")
-    done = subprocess.run(["bash", "docs/gpu_session.sh"], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=900)
-    log = (job / "log.txt").read_text()
-    assert done.returncode == 0, log[-3000:]
+    student_flags = f"--device cpu --num-envs 4 --num-minibatches 1 --max-updates {first + 2}"
+    job, copy, log = run_session(tmp_path, TEACHER_MIN="0", STUDENT_MIN="5", STUDENT_RESUME="checkpoints/student.pt",
+                                 STUDENT_EXTRA=student_flags)
     assert "teacher training" not in log  # TEACHER_MIN=0: no teacher this session
 
-    with open(copy / "runs/student/progress.csv", newline="") as f:
-        updates = [int(float(r["update"])) for r in csv.DictReader(f)]
+    updates = logged_updates(copy / "runs/student/progress.csv")
     assert updates[-3:] == [first, first + 1, first + 2], updates[-5:]
     assert updates[0] == 1  # the committed student's log carried on, not restarted
     teacher_env = load_checkpoint(os.path.join(ROOT, "checkpoints/teacher.pt"), "cpu", ("env",))["env"]
