@@ -1,0 +1,81 @@
+"""Is the depth student's trouble seeing, or acting? How well its auxiliary head locates the object relative to the palm.
+
+Run from the repository root (CPU is enough: ~1 s per step with 32 worlds, plus the env build):
+    python docs/student_aux_diagnosis.py [--checkpoint checkpoints/student.pt] [--worlds 32] [--steps 260]
+
+Rolls the student (deterministic, evaluation randomisation: full throw ranges, every training object, both modes) and
+compares its aux estimate of object-minus-palm with the truth the critic sees (noise-free, undelayed). Prints the
+RMS error per axis, for each throw mode and for bands of the true object-palm distance, next to the spread of the
+truth itself (the RMS error of always guessing the band's mean: an estimate no better than that has learned nothing).
+Steps in the wait before a throw are left out.
+"""
+import argparse
+import os
+import sys
+
+import torch
+import warp as wp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+wp.config.enable_backward = False
+
+from env import CatchEnv, MODE_NAMES  # noqa: E402
+from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
+from models import reset_hidden  # noqa: E402
+from train_student import AUX_TARGET_SLICE  # noqa: E402
+
+DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", default="checkpoints/student.pt")
+    p.add_argument("--worlds", type=int, default=32)
+    p.add_argument("--steps", type=int, default=260)  # ~2 episodes of 2.6 s at 20 ms, with the waits
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args()
+    seed_everything(a.seed)
+    policy = load_student(a.checkpoint, a.device)
+    student = policy.student
+    env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
+    policy.check_env(env)
+    obs = env.reset()
+    hidden = student.initial_hidden(a.worlds, a.device)
+    starts = torch.ones(a.worlds, dtype=torch.bool, device=a.device)
+    est, truth, mode, flying = [], [], [], []
+    with torch.no_grad():
+        for _ in range(a.steps):
+            hidden = reset_hidden(hidden, starts)
+            action, aux, hidden = student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, hidden)
+            target = obs["critic"][:, AUX_TARGET_SLICE].clone()
+            obs, _, done, info = env.step(action.clamp(-1.0, 1.0))
+            est.append(aux[:, :3])
+            truth.append(target)
+            mode.append(info["mode"].long())
+            flying.append(~info["waiting"])  # this step's action acted on a throw in flight or in the hand
+            starts = done.clone()
+    est, truth = torch.cat(est), torch.cat(truth)
+    mode, flying = torch.cat(mode), torch.cat(flying)
+    dist = truth.norm(dim=-1)
+    print(f"{a.checkpoint}: {int(flying.sum())} world-steps in flight ({a.worlds} worlds x {a.steps} steps)")
+    print(f"{'subset':<24}{'steps':>7}  {'RMS error x/y/z (m)':>22}  {'spread of truth x/y/z (m)':>27}")
+
+    def row(name: str, sel: torch.Tensor) -> None:
+        n = int(sel.sum())
+        if n < 2:
+            return
+        err = (est[sel] - truth[sel]).square().mean(0).sqrt()
+        spread = truth[sel].std(0)
+        print(f"{name:<24}{n:>7}  {'/'.join(f'{v:.3f}' for v in err.tolist()):>22}  "
+              f"{'/'.join(f'{v:.3f}' for v in spread.tolist()):>27}")
+
+    row("all", flying)
+    for m, name in enumerate(MODE_NAMES):
+        row(name, flying & (mode == m))
+        for lo, hi in zip(DIST_BANDS_M[:-1], DIST_BANDS_M[1:]):
+            row(f"  {name} {lo:.1f}-{hi:.1f} m", flying & (mode == m) & (dist >= lo) & (dist < hi))
+
+
+if __name__ == "__main__":
+    main()
