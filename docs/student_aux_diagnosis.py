@@ -1,6 +1,6 @@
 """Is the depth student's trouble seeing, or acting? How well its auxiliary head locates the object relative to the palm.
 
-Run from the repository root (CPU is enough: ~1 s per step with 32 worlds, plus the env build):
+Run from the repository root (CPU is enough: under 6 minutes on 2 cores with the defaults, env build included):
     python docs/student_aux_diagnosis.py [--checkpoint checkpoints/student.pt] [--worlds 32] [--steps 260]
 
 Rolls the student (deterministic, evaluation randomisation: full throw ranges, every training object, both modes) and

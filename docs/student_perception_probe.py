@@ -1,0 +1,135 @@
+"""Can the student's network locate the thrown object from its depth images at all? A supervised probe on the CPU.
+
+Run from the repository root (2 CPU cores: recording took 128 s for 600 steps of 32 worlds and 442 s for 1200 steps of
+64, then --train-minutes of training; results in docs/benchmarks.md, "Where the committed student fails"):
+    python docs/student_perception_probe.py [--student checkpoints/student.pt] [--teacher checkpoints/teacher.pt]
+        [--worlds 32] [--steps 600] [--train-minutes 10]
+
+Records depth + proprio sequences of the worlds with the teacher acting (so the hand moves as in a catch), in the
+committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the aux
+head is trained on (object minus palm, noise-free, undelayed). Then trains a fresh StudentPolicy network on the aux
+loss alone (no imitation), truncated BPTT over 16-step chunks of the first worlds, and reports the RMS error on the
+held-out worlds by distance band, next to the committed student's aux head on the same held-out steps and the spread
+of the truth (the error of guessing each band's mean). If the fresh network, trained on perception alone, locates the
+object far better than the committed student, the student's depth input is not the limit: its training is.
+"""
+import argparse
+import os
+import sys
+import time
+
+import torch
+import warp as wp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+wp.config.enable_backward = False
+
+from env import CatchEnv  # noqa: E402
+from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_everything  # noqa: E402
+from models import StudentPolicy, reset_hidden  # noqa: E402
+from train_student import AUX_TARGET_SLICE  # noqa: E402
+
+DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
+SEQ_LEN = 16  # steps per TBPTT chunk (StudentCfg.seq_len)
+
+
+@torch.no_grad()
+def record(env, teacher, steps: int) -> dict:
+    obs = env.reset()
+    starts = torch.ones(env.num_envs, dtype=torch.bool)
+    rec = {k: [] for k in ("depth", "proprio", "target", "starts", "flying")}
+    for _ in range(steps):
+        rec["depth"].append(obs["depth"].half())
+        rec["proprio"].append(obs["proprio"])
+        rec["target"].append(obs["critic"][:, AUX_TARGET_SLICE].clone())
+        rec["starts"].append(starts)
+        obs, _, done, info = env.step(teacher(obs, env, starts))
+        rec["flying"].append(~info["waiting"])
+        starts = done.clone()
+    return {k: torch.stack(v) for k, v in rec.items()}  # (T, N, ...)
+
+
+@torch.no_grad()
+def aux_estimates(net: StudentPolicy, rec: dict, worlds: slice) -> torch.Tensor:
+    """The aux head's estimate at every recorded step of the given worlds, run as one sequence from zero state."""
+    depth, proprio, starts = rec["depth"][:, worlds].float(), rec["proprio"][:, worlds], rec["starts"][:, worlds]
+    h = net.initial_hidden(depth.shape[1])
+    _, aux = net.sequence({"depth": depth, "proprio": proprio}, h, starts)
+    return aux[..., :3]
+
+
+def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
+    truth, flying = rec["target"][:, worlds], rec["flying"][:, worlds]
+    dist = truth.norm(dim=-1)
+    cells = []
+    for lo, hi in zip(DIST_BANDS_M[:-1], DIST_BANDS_M[1:]):
+        sel = flying & (dist >= lo) & (dist < hi)
+        err = (est[sel] - truth[sel]).square().sum(-1).mean().sqrt()
+        cells.append(f"{float(err):.3f}")
+    print(f"{name:<34}" + "".join(f"{c:>12}" for c in cells))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--student", default="checkpoints/student.pt")
+    p.add_argument("--teacher", default="checkpoints/teacher.pt")
+    p.add_argument("--worlds", type=int, default=32)
+    p.add_argument("--held-out", type=int, default=8)  # the last worlds: evaluation only
+    p.add_argument("--steps", type=int, default=600)
+    p.add_argument("--train-minutes", type=float, default=10.0)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--batch-chunks", type=int, default=64)  # 16-step chunks per gradient step
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args()
+    seed_everything(a.seed)
+    student = load_student(a.student, "cpu")
+    teacher = load_teacher(a.teacher, "cpu")
+    env = CatchEnv(a.worlds, "cpu", make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student))
+    t0 = time.time()
+    rec = record(env, teacher, a.steps)
+    print(f"recorded {a.steps} steps x {a.worlds} worlds in {time.time() - t0:.0f} s; "
+          f"{int(rec['flying'].sum())} world-steps in flight")
+    train_w, test_w = slice(0, a.worlds - a.held_out), slice(a.worlds - a.held_out, a.worlds)
+
+    fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, student.student.cfg)
+    fresh.proprio_normalizer.update(rec["proprio"][:, train_w].reshape(-1, rec["proprio"].shape[-1]))
+    opt = torch.optim.Adam(fresh.parameters(), lr=a.lr)
+    # chunks of SEQ_LEN steps of the training worlds, each started from zero state (as a fresh episode would be)
+    T = (a.steps // SEQ_LEN) * SEQ_LEN
+    chunk = lambda x: x[:T, train_w].reshape(T // SEQ_LEN, SEQ_LEN, *x[:T, train_w].shape[1:]).transpose(0, 1) \
+        .reshape(SEQ_LEN, -1, *x.shape[2:])  # noqa: E731  (SEQ_LEN, chunks, ...)
+    data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts", "flying")}
+    n_chunks = data["depth"].shape[1]
+    t0, step = time.time(), 0
+    fresh.train()
+    while time.time() - t0 < a.train_minutes * 60:
+        idx = torch.randint(0, n_chunks, (a.batch_chunks,))
+        h = fresh.initial_hidden(a.batch_chunks)
+        _, aux = fresh.sequence({"depth": data["depth"][:, idx].float(), "proprio": data["proprio"][:, idx]}, h,
+                                data["starts"][:, idx])
+        loss = (aux[..., :3] - data["target"][:, idx]).square().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 100 == 0:
+            print(f"  step {step}, {time.time() - t0:.0f} s: aux loss {loss.item():.4f}")
+    fresh.eval()
+    print(f"trained {step} steps of {a.batch_chunks} chunks in {time.time() - t0:.0f} s")
+    print(f"\nheld-out worlds ({a.held_out}), in flight: RMS position error (m) by true object-palm distance")
+    print(f"{'':<34}" + "".join(f"{f'{lo:.1f}-{hi:.1f} m':>12}" for lo, hi in zip(DIST_BANDS_M[:-1],
+                                                                                      DIST_BANDS_M[1:])))
+    truth = rec["target"][:, test_w]
+    flying, dist = rec["flying"][:, test_w], truth.norm(dim=-1)
+    band_mean = torch.zeros_like(truth)
+    for lo, hi in zip(DIST_BANDS_M[:-1], DIST_BANDS_M[1:]):
+        sel = flying & (dist >= lo) & (dist < hi)
+        band_mean[sel] = truth[sel].mean(0)
+    report("guess the band's mean (spread)", band_mean, rec, test_w)
+    report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w), rec,
+           test_w)
+    report("fresh net, aux loss only", aux_estimates(fresh, rec, test_w), rec, test_w)
+
+
+if __name__ == "__main__":
+    main()
