@@ -27,6 +27,12 @@ from train_student import AUX_TARGET_SLICE  # noqa: E402
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
 
 
+def distance_bands(dist: torch.Tensor, sel: torch.Tensor):
+    """(label, mask) for each band of DIST_BANDS_M: the steps of sel whose true object-palm distance falls in it."""
+    for lo, hi in zip(DIST_BANDS_M[:-1], DIST_BANDS_M[1:]):
+        yield f"{lo:.1f}-{hi:.1f} m", sel & (dist >= lo) & (dist < hi)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", default="checkpoints/student.pt")
@@ -73,8 +79,8 @@ def main() -> None:
     row("all", flying)
     for m, name in enumerate(MODE_NAMES):
         row(name, flying & (mode == m))
-        for lo, hi in zip(DIST_BANDS_M[:-1], DIST_BANDS_M[1:]):
-            row(f"  {name} {lo:.1f}-{hi:.1f} m", flying & (mode == m) & (dist >= lo) & (dist < hi))
+        for band, in_band in distance_bands(dist, flying & (mode == m)):
+            row(f"  {name} {band}", in_band)
 
 
 if __name__ == "__main__":

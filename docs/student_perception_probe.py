@@ -27,10 +27,10 @@ wp.config.enable_backward = False
 from env import CatchEnv  # noqa: E402
 from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_everything  # noqa: E402
 from models import StudentPolicy, reset_hidden  # noqa: E402
-from train_student import AUX_TARGET_SLICE  # noqa: E402
+from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this script's own folder)
+from train_student import AUX_TARGET_SLICE, StudentCfg  # noqa: E402
 
-DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
-SEQ_LEN = 16  # steps per TBPTT chunk (StudentCfg.seq_len)
+SEQ_LEN = StudentCfg.seq_len  # steps per TBPTT chunk, as the student trains
 
 
 @torch.no_grad()
@@ -59,13 +59,9 @@ def aux_estimates(net: StudentPolicy, rec: dict, worlds: slice) -> torch.Tensor:
 
 
 def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
-    truth, flying = rec["target"][:, worlds], rec["flying"][:, worlds]
-    dist = truth.norm(dim=-1)
-    cells = []
-    for lo, hi in zip(DIST_BANDS_M[:-1], DIST_BANDS_M[1:]):
-        sel = flying & (dist >= lo) & (dist < hi)
-        err = (est[sel] - truth[sel]).square().sum(-1).mean().sqrt()
-        cells.append(f"{float(err):.3f}")
+    truth = rec["target"][:, worlds]
+    cells = [f"{float((est[sel] - truth[sel]).square().sum(-1).mean().sqrt()):.3f}"
+             for _, sel in distance_bands(truth.norm(dim=-1), rec["flying"][:, worlds])]
     print(f"{name:<34}" + "".join(f"{c:>12}" for c in cells))
 
 
@@ -96,9 +92,11 @@ def main() -> None:
     opt = torch.optim.Adam(fresh.parameters(), lr=a.lr)
     # chunks of SEQ_LEN steps of the training worlds, each started from zero state (as a fresh episode would be)
     T = (a.steps // SEQ_LEN) * SEQ_LEN
-    chunk = lambda x: x[:T, train_w].reshape(T // SEQ_LEN, SEQ_LEN, *x[:T, train_w].shape[1:]).transpose(0, 1) \
-        .reshape(SEQ_LEN, -1, *x.shape[2:])  # noqa: E731  (SEQ_LEN, chunks, ...)
-    data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts", "flying")}
+
+    def chunk(x: torch.Tensor) -> torch.Tensor:  # (T, worlds, ...) -> (SEQ_LEN, chunks, ...)
+        x = x[:T, train_w]
+        return x.reshape(T // SEQ_LEN, SEQ_LEN, *x.shape[1:]).transpose(0, 1).reshape(SEQ_LEN, -1, *x.shape[2:])
+    data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts")}
     n_chunks = data["depth"].shape[1]
     t0, step = time.time(), 0
     fresh.train()
@@ -117,13 +115,11 @@ def main() -> None:
     fresh.eval()
     print(f"trained {step} steps of {a.batch_chunks} chunks in {time.time() - t0:.0f} s")
     print(f"\nheld-out worlds ({a.held_out}), in flight: RMS position error (m) by true object-palm distance")
-    print(f"{'':<34}" + "".join(f"{f'{lo:.1f}-{hi:.1f} m':>12}" for lo, hi in zip(DIST_BANDS_M[:-1],
-                                                                                      DIST_BANDS_M[1:])))
     truth = rec["target"][:, test_w]
-    flying, dist = rec["flying"][:, test_w], truth.norm(dim=-1)
+    bands = list(distance_bands(truth.norm(dim=-1), rec["flying"][:, test_w]))
+    print(f"{'':<34}" + "".join(f"{band:>12}" for band, _ in bands))
     band_mean = torch.zeros_like(truth)
-    for lo, hi in zip(DIST_BANDS_M[:-1], DIST_BANDS_M[1:]):
-        sel = flying & (dist >= lo) & (dist < hi)
+    for _, sel in bands:
         band_mean[sel] = truth[sel].mean(0)
     report("guess the band's mean (spread)", band_mean, rec, test_w)
     report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w), rec,
