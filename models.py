@@ -418,6 +418,12 @@ class ActorCritic(nn.Module):
 class StudentNetCfg:
     cnn_channels: tuple[int, ...] = (16, 32, 64, 64)  # conv widths, 3x3 stride 2 (the first 5x5): 64 px -> 4 px
     cnn_features: int = 128  # linear layer after the convolutions; Isaac Lab dexsuite CNN ends at 128 too
+    # "conv": the strided stack above, flattened. "spatial_softmax": keypoints (Levine et al. 2016, "End-to-end
+    # training of deep visuomotor policies"): a softmax over each of the last conv layer's maps, kept at 1/4 of the
+    # image, gives that map's expected pixel (x, y) and the depth there, so a small far object is located, not
+    # averaged away by the strided convolutions
+    encoder: str = "conv"
+    keypoints: int = 32  # spatial_softmax: maps of the last conv layer, each one keypoint
     rnn_type: str = "gru"  # "gru" | "lstm", as the teacher
     rnn_hidden: int = 256  # units; as the teacher (LEAP_Hand_Sim GRU 256)
     rnn_layers: int = 1
@@ -435,21 +441,49 @@ class DepthProprioEncoder(nn.Module):
 
     def __init__(self, depth_shape: tuple[int, int, int], proprio_dim: int, cfg: StudentNetCfg):
         super().__init__()
+        if cfg.encoder not in ("conv", "spatial_softmax"):
+            raise ValueError(f"StudentNetCfg.encoder must be 'conv' or 'spatial_softmax', got {cfg.encoder!r}")
         act = _ACTIVATIONS[cfg.activation]
+        self.spatial_softmax = cfg.encoder == "spatial_softmax"
         layers, c_in = [], depth_shape[0]
-        for k, c_out in enumerate(cfg.cnn_channels):
-            layers += [nn.Conv2d(c_in, c_out, 5 if k == 0 else 3, stride=2, padding=2 if k == 0 else 1), act()]
-            c_in = c_out
-        self.cnn = nn.Sequential(*layers, nn.Flatten())
-        with torch.no_grad():
-            flat = self.cnn(torch.zeros(1, *depth_shape)).shape[-1]
+        if self.spatial_softmax:  # two stride-2 layers (1/4 of the image), then stride 1 to the keypoint maps
+            widths = tuple(cfg.cnn_channels[:3]) + (int(cfg.keypoints),)
+            for k, c_out in enumerate(widths):
+                layers += [nn.Conv2d(c_in, c_out, 5 if k == 0 else 3, stride=2 if k < 2 else 1,
+                                     padding=2 if k == 0 else 1)]
+                layers += [act()] if k < len(widths) - 1 else []  # the maps are logits
+                c_in = c_out
+            self.cnn = nn.Sequential(*layers)
+            with torch.no_grad():
+                _, _, map_h, map_w = self.cnn(torch.zeros(1, *depth_shape)).shape
+            ys, xs = torch.meshgrid(torch.linspace(-1, 1, map_h), torch.linspace(-1, 1, map_w), indexing="ij")
+            self.register_buffer("pixel_xy", torch.stack([xs.flatten(), ys.flatten()], dim=-1), persistent=False)
+            self.depth_pool = nn.AdaptiveAvgPool2d((map_h, map_w))
+            self.log_temperature = nn.Parameter(torch.zeros(()))  # learned softmax sharpness
+            flat = 3 * int(cfg.keypoints)  # (x, y, depth) per keypoint
+        else:
+            for k, c_out in enumerate(cfg.cnn_channels):
+                layers += [nn.Conv2d(c_in, c_out, 5 if k == 0 else 3, stride=2, padding=2 if k == 0 else 1), act()]
+                c_in = c_out
+            self.cnn = nn.Sequential(*layers, nn.Flatten())
+            with torch.no_grad():
+                flat = self.cnn(torch.zeros(1, *depth_shape)).shape[-1]
         self.cnn_out = nn.Sequential(nn.Linear(flat, cfg.cnn_features), act())
         self.near, self.far = float(cfg.depth_near), float(cfg.depth_far)
         self.out_dim = cfg.cnn_features + int(proprio_dim)
 
+    def keypoints(self, depth: torch.Tensor) -> torch.Tensor:
+        """(M, 1, H, W) depth in [0, 1] -> (M, K, 3): each map's expected (x, y) in [-1, 1] and the depth there."""
+        logits = self.cnn(depth).flatten(2) * self.log_temperature.exp()  # (M, K, HW)
+        attention = torch.softmax(logits, dim=-1)
+        xy = attention @ self.pixel_xy  # (M, K, 2)
+        depth_at = attention @ self.depth_pool(depth).flatten(2).transpose(1, 2)  # (M, K, 1)
+        return torch.cat([xy, depth_at], dim=-1)
+
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         depth = (obs["depth"] - self.near) / (self.far - self.near)  # (M, 1, H, W) in [0, 1]
-        return torch.cat([self.cnn_out(self.cnn(depth)), obs["proprio"]], dim=-1)
+        image = self.keypoints(depth).flatten(1) if self.spatial_softmax else self.cnn(depth)
+        return torch.cat([self.cnn_out(image), obs["proprio"]], dim=-1)
 
 
 class StudentPolicy(nn.Module):

@@ -3,7 +3,7 @@
 Run from the repository root (2 CPU cores: recording took 128 s for 600 steps of 32 worlds and 442 s for 1200 steps of
 64, then --train-minutes of training; results in docs/benchmarks.md, "Where the committed student fails"):
     python docs/student_perception_probe.py [--student checkpoints/student.pt] [--teacher checkpoints/teacher.pt]
-        [--worlds 32] [--steps 600] [--train-minutes 10]
+        [--worlds 32] [--steps 600] [--train-minutes 10] [--encoder conv|spatial_softmax] [--recording FILE.pt]
 
 Records depth + proprio sequences of the worlds with the teacher acting (so the hand moves as in a catch), in the
 committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the aux
@@ -14,6 +14,7 @@ of the truth (the error of guessing each band's mean). If the fresh network, tra
 object far better than the committed student, the student's depth input is not the limit: its training is.
 """
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -36,7 +37,7 @@ SEQ_LEN = StudentCfg.seq_len  # steps per TBPTT chunk, as the student trains
 @torch.no_grad()
 def record(env, teacher, steps: int) -> dict:
     obs = env.reset()
-    starts = torch.ones(env.num_envs, dtype=torch.bool)
+    starts = torch.ones(env.num_envs, dtype=torch.bool, device=obs["proprio"].device)
     rec = {k: [] for k in ("depth", "proprio", "target", "starts", "flying")}
     for _ in range(steps):
         rec["depth"].append(obs["depth"].half())
@@ -76,18 +77,31 @@ def main() -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--batch-chunks", type=int, default=64)  # 16-step chunks per gradient step
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--encoder", default=None, help="the fresh net's StudentNetCfg.encoder (default: the student's)")
+    p.add_argument("--recording", default=None, help="a .pt file: loaded if it exists, else written after recording")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
-    student = load_student(a.student, "cpu")
-    teacher = load_teacher(a.teacher, "cpu")
-    env = CatchEnv(a.worlds, "cpu", make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student))
+    student = load_student(a.student, a.device)
+    teacher = load_teacher(a.teacher, a.device)
+    env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student))
     t0 = time.time()
-    rec = record(env, teacher, a.steps)
+    if a.recording and os.path.isfile(a.recording):
+        rec = {k: v.to(a.device) for k, v in torch.load(a.recording, weights_only=True).items()}
+        if rec["depth"].shape[:2] != (a.steps, a.worlds):
+            raise SystemExit(f"{a.recording} holds {tuple(rec['depth'].shape[:2])} (steps, worlds), not "
+                             f"({a.steps}, {a.worlds})")
+        print(f"loaded {a.recording}", end="; ")
+    else:
+        rec = record(env, teacher, a.steps)
+        if a.recording:
+            torch.save({k: v.cpu() for k, v in rec.items()}, a.recording)
     print(f"recorded {a.steps} steps x {a.worlds} worlds in {time.time() - t0:.0f} s; "
           f"{int(rec['flying'].sum())} world-steps in flight")
     train_w, test_w = slice(0, a.worlds - a.held_out), slice(a.worlds - a.held_out, a.worlds)
 
-    fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, student.student.cfg)
+    fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder)
+    fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
     fresh.proprio_normalizer.update(rec["proprio"][:, train_w].reshape(-1, rec["proprio"].shape[-1]))
     opt = torch.optim.Adam(fresh.parameters(), lr=a.lr)
     # chunks of SEQ_LEN steps of the training worlds, each started from zero state (as a fresh episode would be)
@@ -101,7 +115,7 @@ def main() -> None:
     t0, step = time.time(), 0
     fresh.train()
     while time.time() - t0 < a.train_minutes * 60:
-        idx = torch.randint(0, n_chunks, (a.batch_chunks,))
+        idx = torch.randint(0, n_chunks, (a.batch_chunks,), device=a.device)
         h = fresh.initial_hidden(a.batch_chunks)
         _, aux = fresh.sequence({"depth": data["depth"][:, idx].float(), "proprio": data["proprio"][:, idx]}, h,
                                 data["starts"][:, idx])
@@ -124,7 +138,7 @@ def main() -> None:
     report("guess the band's mean (spread)", band_mean, rec, test_w)
     report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w), rec,
            test_w)
-    report("fresh net, aux loss only", aux_estimates(fresh, rec, test_w), rec, test_w)
+    report(f"fresh net ({fresh_cfg.encoder}), aux loss only", aux_estimates(fresh, rec, test_w), rec, test_w)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import train_student as ts
-from models import (ActorCritic, ActorCriticCfg, CheckpointError, StudentNetCfg, StudentPolicy, gaussian_log_prob, load_checkpoint,
+from models import (ActorCritic, ActorCriticCfg, CheckpointError, DepthProprioEncoder, StudentNetCfg, StudentPolicy, gaussian_log_prob, load_checkpoint,
                     save_checkpoint)
 from test_env import write_user_manifest
 
@@ -50,6 +50,55 @@ def test_one_distillation_update_lowers_the_imitation_loss():
     for _ in range(5):
         ts.update(student, optimizer, buf, teacher_std, cfg, torch.Generator().manual_seed(0))
     assert imitation() < 0.8 * before
+
+
+@pytest.mark.parametrize("encoder", ["conv", "spatial_softmax"])
+def test_the_depth_encoder_can_learn_where_an_object_is_in_the_image(encoder):
+    """A near object (3x3 px at 0.5 m) anywhere on a 3 m background: the encoder's features, through one linear layer,
+    learn its pixel position to a tenth of the spread of positions (the aux head's job, on a toy image)."""
+    torch.manual_seed(0)
+    px, batch = DEPTH[1], 64
+    encoder_net = DepthProprioEncoder(DEPTH, 4, StudentNetCfg(encoder=encoder))
+    head = torch.nn.Linear(encoder_net.out_dim, 2)
+    optimizer = torch.optim.Adam([*encoder_net.parameters(), *head.parameters()], lr=3e-3)
+
+    def images(n):
+        centre = torch.randint(1, px - 1, (n, 2))
+        depth = torch.full((n, *DEPTH), 3.0)
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                depth[torch.arange(n), 0, centre[:, 0] + dr, centre[:, 1] + dc] = 0.5
+        return {"depth": depth, "proprio": torch.zeros(n, 4)}, centre.float() / (px - 1) * 2 - 1
+
+    for _ in range(300):
+        obs, where = images(batch)
+        loss = (head(encoder_net(obs)) - where).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    obs, where = images(512)
+    with torch.no_grad():
+        rms = (head(encoder_net(obs)) - where).square().mean().sqrt()
+    assert rms < 0.1 * where.std()
+
+
+class Negate(torch.nn.Module):
+    def forward(self, x):
+        return -x
+
+
+def test_a_keypoint_sits_on_the_object_it_attends_to():
+    """spatial_softmax: a keypoint map that peaks where the object is gives that pixel's (x = column, y = row) in
+    [-1, 1] and the object's depth there. The maps are replaced by the (negated, pooled) image itself."""
+    encoder_net = DepthProprioEncoder((1, 64, 64), 4, StudentNetCfg(encoder="spatial_softmax", keypoints=1))
+    encoder_net.cnn = torch.nn.Sequential(torch.nn.AvgPool2d(4), Negate())  # maps at 1/4 of the image: near = high
+    with torch.no_grad():
+        encoder_net.log_temperature.fill_(math.log(50.0))  # sharpened, so the near pixel wins
+    depth = torch.ones(1, 1, 64, 64)
+    depth[0, 0, 40:44, 8:12] = 0.2  # rows 40-43 -> map row 10 of 16; columns 8-11 -> map column 2
+    x, y, depth_there = encoder_net.keypoints(depth)[0, 0].tolist()
+    assert x == pytest.approx(2 / 15 * 2 - 1, abs=0.01) and y == pytest.approx(10 / 15 * 2 - 1, abs=0.01)
+    assert depth_there == pytest.approx(0.2, abs=0.01)
 
 
 class ConstantTeacher(torch.nn.Module):
@@ -103,10 +152,12 @@ def test_dagger_labels_come_from_the_teacher_and_the_student_drives(depth_env_sm
     assert buf["depth"].float().max() <= env.cfg.depth_far and buf["depth"].float().min() >= env.cfg.depth_near - 0.05
 
 
-def test_onnx_export_matches_pytorch(tmp_path):
+@pytest.mark.parametrize("encoder", ["conv", "spatial_softmax"])
+def test_onnx_export_matches_pytorch(tmp_path, encoder):
     ort = pytest.importorskip("onnxruntime")
     torch.manual_seed(1)
-    student = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS, StudentNetCfg(rnn_hidden=32, mlp_hidden=(32,)))
+    student = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS,
+                            StudentNetCfg(rnn_hidden=32, mlp_hidden=(32,), encoder=encoder))
     student.proprio_normalizer.update(torch.randn(100, PROPRIO) * 2 + 1)
     student_path = str(tmp_path / "student.pt")
     save_checkpoint(student_path, {"format": ts.CHECKPOINT_FORMAT, "student": student.state_dict(),
