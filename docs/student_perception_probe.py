@@ -63,7 +63,7 @@ def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
     truth = rec["target"][:, worlds]
     cells = [f"{float((est[sel] - truth[sel]).square().sum(-1).mean().sqrt()):.3f}"
              for _, sel in distance_bands(truth.norm(dim=-1), rec["flying"][:, worlds])]
-    print(f"{name:<34}" + "".join(f"{c:>12}" for c in cells))
+    print(f"{name:<44}" + "".join(f"{c:>12}" for c in cells))
 
 
 def main() -> None:
@@ -91,12 +91,13 @@ def main() -> None:
         if rec["depth"].shape[:2] != (a.steps, a.worlds):
             raise SystemExit(f"{a.recording} holds {tuple(rec['depth'].shape[:2])} (steps, worlds), not "
                              f"({a.steps}, {a.worlds})")
-        print(f"loaded {a.recording}", end="; ")
+        how = f"loaded from {a.recording}"
     else:
         rec = record(env, teacher, a.steps)
         if a.recording:
             torch.save({k: v.cpu() for k, v in rec.items()}, a.recording)
-    print(f"recorded {a.steps} steps x {a.worlds} worlds in {time.time() - t0:.0f} s; "
+        how = "recorded"
+    print(f"{a.steps} steps x {a.worlds} worlds {how} in {time.time() - t0:.0f} s; "
           f"{int(rec['flying'].sum())} world-steps in flight")
     train_w, test_w = slice(0, a.worlds - a.held_out), slice(a.worlds - a.held_out, a.worlds)
 
@@ -131,7 +132,7 @@ def main() -> None:
     print(f"\nheld-out worlds ({a.held_out}), in flight: RMS position error (m) by true object-palm distance")
     truth = rec["target"][:, test_w]
     bands = list(distance_bands(truth.norm(dim=-1), rec["flying"][:, test_w]))
-    print(f"{'':<34}" + "".join(f"{band:>12}" for band, _ in bands))
+    print(f"{'':<44}" + "".join(f"{band:>12}" for band, _ in bands))
     band_mean = torch.zeros_like(truth)
     for _, sel in bands:
         band_mean[sel] = truth[sel].mean(0)
