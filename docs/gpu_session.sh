@@ -42,6 +42,12 @@ STUDENT_WORLDS_GIVEN=${STUDENT_WORLDS:+1}  # a resumed student keeps its saved w
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 STUDENT_EXTRA=${STUDENT_EXTRA:-}  # more train_student.py flags, e.g. "--epochs 2 --num-minibatches 8" (a resume too)
 STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: docs/benchmarks.md, "What the student sees")
+PROBE_MIN=${PROBE_MIN:-0}  # >0: before the student, docs/student_perception_probe.py for each of PROBE_ENCODERS, this
+#                           many training minutes each, on one recording (PROBE_WORLDS x PROBE_STEPS, the committed
+#                           student's camera): can 64x64 delayed depth carry the object's position? 0: skip
+PROBE_ENCODERS=${PROBE_ENCODERS:-"conv spatial_softmax"}
+PROBE_WORLDS=${PROBE_WORLDS:-512}
+PROBE_STEPS=${PROBE_STEPS:-900}
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
 CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
@@ -212,6 +218,16 @@ if [ "$NOVEL_EVAL" = 1 ]; then
     cp results/teacher_novel/results.md results/teacher_novel.md 2>/dev/null
 fi
 fi  # TEACHER_MIN
+
+if [ "$PROBE_MIN" != 0 ]; then
+    for encoder in $PROBE_ENCODERS; do  # the first records (and saves) the worlds, the others load that recording
+        log "perception probe: $encoder, $PROBE_WORLDS worlds x $PROBE_STEPS steps, $PROBE_MIN min of training"
+        run timeout $(python3 -c "print(int($PROBE_MIN*60+300))") python3 docs/student_perception_probe.py \
+            --worlds "$PROBE_WORLDS" --held-out $((PROBE_WORLDS / 8)) --steps "$PROBE_STEPS" \
+            --train-minutes "$PROBE_MIN" --batch-chunks 256 --encoder "$encoder" --recording "$JOB/probe_recording.pt"
+    done
+    rm -f "$JOB/probe_recording.pt"  # GBs: not for $OUT
+fi
 
 if [ "$STUDENT_MIN" != 0 ]; then
     if [ -n "$STUDENT_RESUME" ]; then  # the saved config keeps its resolution, teacher and (unless given) worlds
