@@ -420,8 +420,8 @@ class StudentNetCfg:
     cnn_features: int = 128  # linear layer after the convolutions; Isaac Lab dexsuite CNN ends at 128 too
     # "conv": the strided stack above, flattened. "spatial_softmax": keypoints (Levine et al. 2016, "End-to-end
     # training of deep visuomotor policies"): a softmax over each of the last conv layer's maps, kept at 1/4 of the
-    # image, gives that map's expected pixel (x, y) and the depth there, so a small far object is located, not
-    # averaged away by the strided convolutions
+    # image, gives that map's expected pixel (x, y) and the depth there: a position read out, rather than left for
+    # the flattened strided stack to carry (on the CPU probe it did no better yet: docs/benchmarks.md)
     encoder: str = "conv"
     keypoints: int = 32  # spatial_softmax: maps of the last conv layer, each one keypoint
     rnn_type: str = "gru"  # "gru" | "lstm", as the teacher

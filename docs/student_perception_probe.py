@@ -1,7 +1,8 @@
 """Can the student's network locate the thrown object from its depth images at all? A supervised probe on the CPU.
 
-Run from the repository root (2 CPU cores: recording took 128 s for 600 steps of 32 worlds and 442 s for 1200 steps of
-64, then --train-minutes of training; results in docs/benchmarks.md, "Where the committed student fails"):
+Run from the repository root (2 CPU cores: recording took 128 s for 600 steps of 32 worlds, 442 s for 1200 steps of 64
+and 622 s for 1200 steps of 96, then --train-minutes of training; on a GPU, docs/gpu_session.sh PROBE_MIN; results in
+docs/benchmarks.md, "Where the committed student fails" and "More data for the probe"):
     python docs/student_perception_probe.py [--student checkpoints/student.pt] [--teacher checkpoints/teacher.pt]
         [--worlds 32] [--steps 600] [--train-minutes 10] [--encoder conv|spatial_softmax] [--recording FILE.pt]
 
