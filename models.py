@@ -445,29 +445,28 @@ class DepthProprioEncoder(nn.Module):
             raise ValueError(f"StudentNetCfg.encoder must be 'conv' or 'spatial_softmax', got {cfg.encoder!r}")
         act = _ACTIVATIONS[cfg.activation]
         self.spatial_softmax = cfg.encoder == "spatial_softmax"
-        layers, c_in = [], depth_shape[0]
         if self.spatial_softmax:  # two stride-2 layers (1/4 of the image), then stride 1 to the keypoint maps
-            widths = tuple(cfg.cnn_channels[:3]) + (int(cfg.keypoints),)
-            for k, c_out in enumerate(widths):
-                layers += [nn.Conv2d(c_in, c_out, 5 if k == 0 else 3, stride=2 if k < 2 else 1,
-                                     padding=2 if k == 0 else 1)]
-                layers += [act()] if k < len(widths) - 1 else []  # the maps are logits
-                c_in = c_out
-            self.cnn = nn.Sequential(*layers)
-            with torch.no_grad():
-                _, _, map_h, map_w = self.cnn(torch.zeros(1, *depth_shape)).shape
+            widths, strides = tuple(cfg.cnn_channels[:3]) + (int(cfg.keypoints),), (2, 2, 1, 1)
+        else:
+            widths, strides = tuple(cfg.cnn_channels), (2,) * len(cfg.cnn_channels)
+        layers, c_in = [], depth_shape[0]
+        for k, (c_out, stride) in enumerate(zip(widths, strides)):
+            layers.append(nn.Conv2d(c_in, c_out, 5 if k == 0 else 3, stride=stride, padding=2 if k == 0 else 1))
+            if not (self.spatial_softmax and k == len(widths) - 1):  # keypoint maps are logits: no activation
+                layers.append(act())
+            c_in = c_out
+        self.cnn = nn.Sequential(*layers) if self.spatial_softmax else nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            cnn_out_shape = self.cnn(torch.zeros(1, *depth_shape)).shape
+        if self.spatial_softmax:
+            _, _, map_h, map_w = cnn_out_shape
             ys, xs = torch.meshgrid(torch.linspace(-1, 1, map_h), torch.linspace(-1, 1, map_w), indexing="ij")
             self.register_buffer("pixel_xy", torch.stack([xs.flatten(), ys.flatten()], dim=-1), persistent=False)
             self.depth_pool = nn.AdaptiveAvgPool2d((map_h, map_w))
             self.log_temperature = nn.Parameter(torch.zeros(()))  # learned softmax sharpness
             flat = 3 * int(cfg.keypoints)  # (x, y, depth) per keypoint
         else:
-            for k, c_out in enumerate(cfg.cnn_channels):
-                layers += [nn.Conv2d(c_in, c_out, 5 if k == 0 else 3, stride=2, padding=2 if k == 0 else 1), act()]
-                c_in = c_out
-            self.cnn = nn.Sequential(*layers, nn.Flatten())
-            with torch.no_grad():
-                flat = self.cnn(torch.zeros(1, *depth_shape)).shape[-1]
+            flat = cnn_out_shape[-1]
         self.cnn_out = nn.Sequential(nn.Linear(flat, cfg.cnn_features), act())
         self.near, self.far = float(cfg.depth_near), float(cfg.depth_far)
         self.out_dim = cfg.cnn_features + int(proprio_dim)

@@ -28,7 +28,7 @@ wp.config.enable_backward = False
 
 from env import CatchEnv  # noqa: E402
 from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_everything  # noqa: E402
-from models import StudentPolicy, reset_hidden  # noqa: E402
+from models import StudentPolicy  # noqa: E402
 from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this script's own folder)
 from train_student import AUX_TARGET_SLICE, StudentCfg  # noqa: E402
 
@@ -84,16 +84,17 @@ def main() -> None:
     a = p.parse_args()
     seed_everything(a.seed)
     student = load_student(a.student, a.device)
-    teacher = load_teacher(a.teacher, a.device)
-    env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student))
     t0 = time.time()
-    if a.recording and os.path.isfile(a.recording):
+    if a.recording and os.path.isfile(a.recording):  # no teacher or env to build: the worlds are on disk
         rec = {k: v.to(a.device) for k, v in torch.load(a.recording, weights_only=True).items()}
         if rec["depth"].shape[:2] != (a.steps, a.worlds):
             raise SystemExit(f"{a.recording} holds {tuple(rec['depth'].shape[:2])} (steps, worlds), not "
                              f"({a.steps}, {a.worlds})")
         how = f"loaded from {a.recording}"
     else:
+        teacher = load_teacher(a.teacher, a.device)
+        env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student))
+        t0 = time.time()
         rec = record(env, teacher, a.steps)
         if a.recording:
             torch.save({k: v.cpu() for k, v in rec.items()}, a.recording)
