@@ -5,6 +5,7 @@ and 622 s for 1200 steps of 96, then --train-minutes of training; on a GPU, docs
 docs/benchmarks.md, "Where the committed student fails" and "More data for the probe"):
     python docs/student_perception_probe.py [--student checkpoints/student.pt] [--teacher checkpoints/teacher.pt]
         [--worlds 32] [--steps 600] [--train-minutes 10] [--encoder conv|spatial_softmax] [--recording FILE.pt]
+        [--blind]
 
 Records depth + proprio sequences of the worlds with the teacher acting (so the hand moves as in a catch), in the
 committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the aux
@@ -13,6 +14,10 @@ loss alone (no imitation), truncated BPTT over 16-step chunks of the first world
 held-out worlds by distance band, next to the committed student's aux head on the same held-out steps and the spread
 of the truth (the error of guessing each band's mean). If the fresh network, trained on perception alone, locates the
 object far better than the committed student, the student's depth input is not the limit: its training is.
+
+--blind is the control: the fresh net sees every depth pixel at the far value (an empty scene), so all it can learn
+from is proprioception (the teacher's arm reacting to the throw) and time. A depth-fed net that does no better than
+the blind one has learnt nothing from the images.
 """
 import argparse
 import dataclasses
@@ -52,12 +57,19 @@ def record(env, teacher, steps: int) -> dict:
 
 
 @torch.no_grad()
-def aux_estimates(net: StudentPolicy, rec: dict, worlds: slice) -> torch.Tensor:
+def aux_estimates(net: StudentPolicy, rec: dict, worlds: slice, blind: bool = False) -> torch.Tensor:
     """The aux head's estimate at every recorded step of the given worlds, run as one sequence from zero state."""
     depth, proprio, starts = rec["depth"][:, worlds].float(), rec["proprio"][:, worlds], rec["starts"][:, worlds]
+    if blind:
+        depth = blinded(depth, net.cfg.depth_far)
     h = net.initial_hidden(depth.shape[1])
     _, aux = net.sequence({"depth": depth, "proprio": proprio}, h, starts)
     return aux[..., :3]
+
+
+def blinded(depth: torch.Tensor, far_m: float) -> torch.Tensor:
+    """Every pixel at the far value: the depth image (m) of an empty scene."""
+    return torch.full_like(depth, far_m)
 
 
 def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
@@ -80,6 +92,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", default=None, help="the fresh net's StudentNetCfg.encoder (default: the student's)")
     p.add_argument("--recording", default=None, help="a .pt file: loaded if it exists, else written after recording")
+    p.add_argument("--blind", action="store_true", help="the control: the fresh net sees only far-value images")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
@@ -120,8 +133,9 @@ def main() -> None:
     while time.time() - t0 < a.train_minutes * 60:
         idx = torch.randint(0, n_chunks, (a.batch_chunks,), device=a.device)
         h = fresh.initial_hidden(a.batch_chunks)
-        _, aux = fresh.sequence({"depth": data["depth"][:, idx].float(), "proprio": data["proprio"][:, idx]}, h,
-                                data["starts"][:, idx])
+        depth = data["depth"][:, idx].float()
+        _, aux = fresh.sequence({"depth": blinded(depth, fresh_cfg.depth_far) if a.blind else depth, "proprio": data["proprio"][:, idx]},
+                                h, data["starts"][:, idx])
         loss = (aux[..., :3] - data["target"][:, idx]).square().mean()
         opt.zero_grad()
         loss.backward()
@@ -141,7 +155,8 @@ def main() -> None:
     report("guess the band's mean (spread)", band_mean, rec, test_w)
     report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w), rec,
            test_w)
-    report(f"fresh net ({fresh_cfg.encoder}), aux loss only", aux_estimates(fresh, rec, test_w), rec, test_w)
+    fresh_name = "fresh net, blind (far-value images)" if a.blind else f"fresh net ({fresh_cfg.encoder})"
+    report(f"{fresh_name}, aux loss only", aux_estimates(fresh, rec, test_w, a.blind), rec, test_w)
 
 
 if __name__ == "__main__":
