@@ -45,7 +45,8 @@ STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: doc
 PROBE_MIN=${PROBE_MIN:-0}  # >0: before the student, docs/student_perception_probe.py for each of PROBE_ENCODERS, this
 #                           many training minutes each, on one recording (PROBE_WORLDS x PROBE_STEPS, the committed
 #                           student's camera): can 64x64 delayed depth carry the object's position? 0: skip
-PROBE_ENCODERS=${PROBE_ENCODERS:-"conv spatial_softmax blind"}  # blind: the control, a conv net fed empty images
+# blind: the control, a conv net fed empty images; frame: a memoryless conv net locating the object in single frames
+PROBE_ENCODERS=${PROBE_ENCODERS:-"conv blind frame spatial_softmax"}
 PROBE_WORLDS=${PROBE_WORLDS:-512}
 PROBE_STEPS=${PROBE_STEPS:-900}
 EVAL_ENVS=${EVAL_ENVS:-512}
@@ -222,7 +223,11 @@ fi  # TEACHER_MIN
 if [ "$PROBE_MIN" != 0 ]; then
     for encoder in $PROBE_ENCODERS; do  # the first records (and saves) the worlds, the others load that recording
         log "perception probe: $encoder, $PROBE_WORLDS worlds x $PROBE_STEPS steps, $PROBE_MIN min of training"
-        if [ "$encoder" = blind ]; then probe_net="--encoder conv --blind"; else probe_net="--encoder $encoder"; fi
+        case "$encoder" in
+            blind) probe_net="--encoder conv --blind" ;;
+            frame) probe_net="--encoder conv --per-frame" ;;
+            *) probe_net="--encoder $encoder" ;;
+        esac
         run timeout $(python3 -c "print(int($PROBE_MIN*60+300))") python3 docs/student_perception_probe.py \
             --worlds "$PROBE_WORLDS" --held-out $((PROBE_WORLDS / 8)) --steps "$PROBE_STEPS" \
             --train-minutes "$PROBE_MIN" --batch-chunks 256 $probe_net --recording "$JOB/probe_recording.pt"

@@ -5,7 +5,7 @@ and 622 s for 1200 steps of 96, then --train-minutes of training; on a GPU, docs
 docs/benchmarks.md, "Where the committed student fails" and "More data for the probe"):
     python docs/student_perception_probe.py [--student checkpoints/student.pt] [--teacher checkpoints/teacher.pt]
         [--worlds 32] [--steps 600] [--train-minutes 10] [--encoder conv|spatial_softmax] [--recording FILE.pt]
-        [--blind]
+        [--blind] [--per-frame]
 
 Records depth + proprio sequences of the worlds with the teacher acting (so the hand moves as in a catch), in the
 committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the aux
@@ -18,6 +18,11 @@ object far better than the committed student, the student's depth input is not t
 --blind is the control: the fresh net sees every depth pixel at the far value (an empty scene), so all it can learn
 from is proprioception (the teacher's arm reacting to the throw) and time. A depth-fed net that does no better than
 the blind one has learnt nothing from the images.
+
+--per-frame asks the simpler question under it: can one delayed 64x64 frame show where the object was when it was taken?
+A memoryless net (the same encoder, no proprioception, a linear read-out) is trained frame by frame on the object's
+position (robot base frame) at the frame's own time, so there is no extrapolation over the latency and no sequence to
+overfit: tens of thousands of frames rather than a few hundred throws.
 """
 import argparse
 import dataclasses
@@ -33,7 +38,8 @@ wp.config.enable_backward = False
 
 from env import CatchEnv  # noqa: E402
 from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_everything  # noqa: E402
-from models import StudentPolicy  # noqa: E402
+import scene  # noqa: E402
+from models import DepthProprioEncoder, StudentPolicy  # noqa: E402
 from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this script's own folder)
 from train_student import AUX_TARGET_SLICE, StudentCfg  # noqa: E402
 
@@ -44,12 +50,18 @@ SEQ_LEN = StudentCfg.seq_len  # steps per TBPTT chunk, as the student trains
 def record(env, teacher, steps: int) -> dict:
     obs = env.reset()
     starts = torch.ones(env.num_envs, dtype=torch.bool, device=obs["proprio"].device)
-    rec = {k: [] for k in ("depth", "proprio", "target", "starts", "flying")}
+    rec = {k: [] for k in ("depth", "proprio", "target", "starts", "flying", "obj_pos", "waiting", "latency")}
+    obj_pos = slice(*env.obs_fields["obj_pos"][:2])
     for _ in range(steps):
         rec["depth"].append(obs["depth"].half())
         rec["proprio"].append(obs["proprio"])
         rec["target"].append(obs["critic"][:, AUX_TARGET_SLICE].clone())
         rec["starts"].append(starts)
+        # for --per-frame: where the object is now (robot base frame, noise-free; its planned start while waiting),
+        # and how many steps old this observation's depth frame is
+        rec["obj_pos"].append(obs["critic"][:, obj_pos].clone())
+        rec["waiting"].append(env.waiting.clone())
+        rec["latency"].append(env.obs_latency.clone())
         obs, _, done, info = env.step(teacher(obs, env, starts))
         rec["flying"].append(~info["waiting"])
         starts = done.clone()
@@ -79,6 +91,85 @@ def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
     print(f"{name:<44}" + "".join(f"{c:>12}" for c in cells))
 
 
+CAMERA_DIST_BANDS_M = (0.0, 1.0, 1.5, 2.0, 2.5, 4.0)  # the object's distance from the camera, for --per-frame
+
+
+def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """For every recorded step, where the object was when its (delayed) depth frame was taken, and whether that is
+    known: the frame is `latency` steps old, from this episode, and the object was in flight then. -> (T, N, 3), (T, N)."""
+    T, N = rec["starts"].shape
+    ep_step = torch.zeros(T, N, dtype=torch.long, device=rec["starts"].device)
+    for t in range(1, T):
+        ep_step[t] = torch.where(rec["starts"][t], 0, ep_step[t - 1] + 1)
+    taken = torch.arange(T, device=ep_step.device).unsqueeze(1) - rec["latency"]  # (T, N): step the frame was taken
+    valid = (ep_step >= rec["latency"]) & (taken >= 0)
+    taken = taken.clamp_min(0)
+    world = torch.arange(N, device=ep_step.device).expand(T, N)
+    valid &= ~rec["waiting"][taken, world]
+    return rec["obj_pos"][taken, world], valid
+
+
+class FrameNet(torch.nn.Module):
+    """One depth frame -> the object's position (m, robot base frame) when it was taken: the student's encoder with no
+    proprioception and no memory, and a linear read-out."""
+
+    def __init__(self, depth_shape, cfg):
+        super().__init__()
+        self.encoder = DepthProprioEncoder(depth_shape, 0, cfg)
+        self.head = torch.nn.Linear(self.encoder.out_dim, 3)
+
+    def forward(self, depth: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encoder({"depth": depth, "proprio": depth.new_zeros(depth.shape[0], 0)}))
+
+
+def per_frame_probe(rec: dict, a, net_cfg, train_w: slice, test_w: slice) -> None:
+    """Can one 64x64 frame show where the object is? Trained and scored frame by frame, so no sequence to overfit."""
+    if "obj_pos" not in rec:
+        raise SystemExit(f"{a.recording} was recorded before --per-frame existed (no obj_pos/latency): record again")
+    label, valid = frame_labels(rec)
+    camera = torch.tensor(scene.CAMERA_POS, device=label.device)
+
+    def frames(worlds: slice):
+        sel = valid[:, worlds]
+        return rec["depth"][:, worlds][sel], label[:, worlds][sel]  # (M, 1, H, W) half, (M, 3)
+    train_depth, train_label = frames(train_w)
+    test_depth, test_label = frames(test_w)
+    print(f"per-frame: {len(train_label)} training frames, {len(test_label)} held-out frames (object in flight)")
+    net = FrameNet(tuple(rec["depth"].shape[2:]), net_cfg).to(a.device)
+    opt = torch.optim.Adam(net.parameters(), lr=a.lr)
+    t0, step = time.time(), 0
+    while time.time() - t0 < a.train_minutes * 60:
+        idx = torch.randint(0, len(train_label), (a.batch_chunks * 4,), device=a.device)
+        depth = train_depth[idx].float()
+        loss = (net(blinded(depth, net_cfg.depth_far) if a.blind else depth) - train_label[idx]).square().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 200 == 0:
+            print(f"  step {step}, {time.time() - t0:.0f} s: loss {loss.item():.4f} m^2 per axis")
+    net.eval()
+    with torch.no_grad():
+        est = torch.cat([net(blinded(d.float(), net_cfg.depth_far) if a.blind else d.float())
+                         for d in test_depth.split(1024)])
+    print(f"trained {step} steps of {a.batch_chunks * 4} frames in {time.time() - t0:.0f} s")
+    print(f"\nheld-out worlds ({a.held_out}), per frame: RMS position error (m) by the object's distance from the camera")
+    dist = (test_label - camera).norm(dim=-1)
+    bands = list(zip(CAMERA_DIST_BANDS_M[:-1], CAMERA_DIST_BANDS_M[1:]))
+    print(f"{'':<44}" + "".join(f"{f'{lo:.1f}-{hi:.1f} m':>12}" for lo, hi in bands))
+
+    def row(name, guess):
+        cells = []
+        for lo, hi in bands:
+            sel = (dist >= lo) & (dist < hi)
+            cells.append(f"{float((guess[sel] - test_label[sel]).square().sum(-1).mean().sqrt()):.3f}" if sel.any()
+                         else "-")
+        print(f"{name:<44}" + "".join(f"{c:>12}" for c in cells))
+    print(f"{'frames':<44}" + "".join(f"{int(((dist >= lo) & (dist < hi)).sum()):>12}" for lo, hi in bands))
+    row("guess the training frames' mean", train_label.mean(0).expand_as(test_label))
+    row("per-frame net, blind" if a.blind else f"per-frame net ({net_cfg.encoder})", est)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--student", default="checkpoints/student.pt")
@@ -93,6 +184,9 @@ def main() -> None:
     p.add_argument("--encoder", default=None, help="the fresh net's StudentNetCfg.encoder (default: the student's)")
     p.add_argument("--recording", default=None, help="a .pt file: loaded if it exists, else written after recording")
     p.add_argument("--blind", action="store_true", help="the control: the fresh net sees only far-value images")
+    p.add_argument("--per-frame", action="store_true",
+                   help="train a memoryless net to locate the object in single frames instead (its position when the "
+                        "frame was taken, robot base frame)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
@@ -117,6 +211,8 @@ def main() -> None:
     train_w, test_w = slice(0, a.worlds - a.held_out), slice(a.worlds - a.held_out, a.worlds)
 
     fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder)
+    if a.per_frame:
+        return per_frame_probe(rec, a, fresh_cfg, train_w, test_w)
     fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
     fresh.proprio_normalizer.update(rec["proprio"][:, train_w].reshape(-1, rec["proprio"].shape[-1]))
     opt = torch.optim.Adam(fresh.parameters(), lr=a.lr)
@@ -155,7 +251,7 @@ def main() -> None:
     report("guess the band's mean (spread)", band_mean, rec, test_w)
     report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w), rec,
            test_w)
-    fresh_name = "fresh net, blind (far-value images)" if a.blind else f"fresh net ({fresh_cfg.encoder})"
+    fresh_name = "fresh net, blind" if a.blind else f"fresh net ({fresh_cfg.encoder})"
     report(f"{fresh_name}, aux loss only", aux_estimates(fresh, rec, test_w, a.blind), rec, test_w)
 
 
