@@ -109,6 +109,24 @@ def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor]:
     return rec["obj_pos"][taken, world], valid
 
 
+def seen_at_pixel(depth: torch.Tensor, pos: torch.Tensor, env_cfg, tol_m: float = 0.1) -> torch.Tensor:
+    """Whether each frame shows the object where the camera projects its centre: the nearest return of the 3x3 pixels
+    around that pixel is within tol_m of the centre's depth (False when it projects outside the image or beyond the
+    far clip, or something nearer hides it). depth (M, 1, H, W) m, pos (M, 3) robot base frame -> (M,) bool."""
+    cam = scene.look_at(scene.CAMERA_POS, env_cfg.depth_camera_target)
+    rot = torch.tensor(wp.quat_to_matrix(cam.q), dtype=torch.float32, device=pos.device).reshape(3, 3)  # cols r, u, -f
+    rel = (pos - torch.tensor(scene.CAMERA_POS, device=pos.device)) @ rot  # (right, up, back)
+    ahead = -rel[:, 2]
+    H, W = depth.shape[-2:]
+    focal_px = (H / 2) / torch.tan(torch.tensor(env_cfg.depth_fov_deg / 2).deg2rad())
+    u = (W / 2 + focal_px * rel[:, 0] / ahead.clamp_min(1e-3)).floor().long()
+    v = (H / 2 - focal_px * rel[:, 1] / ahead.clamp_min(1e-3)).floor().long()
+    inside = (ahead > env_cfg.depth_near) & (ahead < env_cfg.depth_far) & (u >= 1) & (u < W - 1) & (v >= 1) & (v < H - 1)
+    u, v, m = u.clamp(1, W - 2), v.clamp(1, H - 2), torch.arange(len(pos), device=pos.device)
+    nearest = torch.stack([depth[m, 0, v + dv, u + du].float() for dv in (-1, 0, 1) for du in (-1, 0, 1)]).min(0).values
+    return inside & ((nearest - ahead).abs() < tol_m)
+
+
 class FrameNet(torch.nn.Module):
     """One depth frame -> the object's position (m, robot base frame) when it was taken: the student's encoder with no
     proprioception and no memory, and a linear read-out."""
@@ -122,7 +140,7 @@ class FrameNet(torch.nn.Module):
         return self.head(self.encoder({"depth": depth, "proprio": depth.new_zeros(depth.shape[0], 0)}))
 
 
-def per_frame_probe(rec: dict, a, net_cfg, train_w: slice, test_w: slice) -> None:
+def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slice) -> None:
     """Can one 64x64 frame show where the object is? Trained and scored frame by frame, so no sequence to overfit."""
     if "obj_pos" not in rec:
         raise SystemExit(f"{a.recording} was recorded before --per-frame existed (no obj_pos/latency): record again")
@@ -135,6 +153,9 @@ def per_frame_probe(rec: dict, a, net_cfg, train_w: slice, test_w: slice) -> Non
     train_depth, train_label = frames(train_w)
     test_depth, test_label = frames(test_w)
     print(f"per-frame: {len(train_label)} training frames, {len(test_label)} held-out frames (object in flight)")
+    seen = seen_at_pixel(test_depth, test_label, env_cfg)
+    print(f"the object is seen at its projected pixel in {float(seen.float().mean()):.1%} of the held-out frames "
+          f"(nearest return of the 3x3 pixels there within 10 cm of its depth)")
     net = FrameNet(tuple(rec["depth"].shape[2:]), net_cfg).to(a.device)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)
     t0, step = time.time(), 0
@@ -158,16 +179,21 @@ def per_frame_probe(rec: dict, a, net_cfg, train_w: slice, test_w: slice) -> Non
     bands = list(zip(CAMERA_DIST_BANDS_M[:-1], CAMERA_DIST_BANDS_M[1:]))
     print(f"{'':<44}" + "".join(f"{f'{lo:.1f}-{hi:.1f} m':>12}" for lo, hi in bands))
 
-    def row(name, guess):
+    def row(name, guess, label=test_label, dist=dist):
         cells = []
         for lo, hi in bands:
             sel = (dist >= lo) & (dist < hi)
-            cells.append(f"{float((guess[sel] - test_label[sel]).square().sum(-1).mean().sqrt()):.3f}" if sel.any()
+            cells.append(f"{float((guess[sel] - label[sel]).square().sum(-1).mean().sqrt()):.3f}" if sel.any()
                          else "-")
         print(f"{name:<44}" + "".join(f"{c:>12}" for c in cells))
-    print(f"{'frames':<44}" + "".join(f"{int(((dist >= lo) & (dist < hi)).sum()):>12}" for lo, hi in bands))
+    in_band = [(dist >= lo) & (dist < hi) for lo, hi in bands]
+    print(f"{'frames':<44}" + "".join(f"{int(sel.sum()):>12}" for sel in in_band))
+    print(f"{'seen at its pixel':<44}" + "".join(
+        f"{float(seen[sel].float().mean()) if sel.any() else 0.0:>12.0%}" for sel in in_band))
     row("guess the training frames' mean", train_label.mean(0).expand_as(test_label))
-    row("per-frame net, blind" if a.blind else f"per-frame net ({net_cfg.encoder})", est)
+    name = "per-frame net, blind" if a.blind else f"per-frame net ({net_cfg.encoder})"
+    row(name, est)
+    row(f"{name}, seen frames", est[seen], test_label[seen], dist[seen])
 
 
 def main() -> None:
@@ -212,7 +238,8 @@ def main() -> None:
 
     fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder)
     if a.per_frame:
-        return per_frame_probe(rec, a, fresh_cfg, train_w, test_w)
+        env_cfg = make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student)  # the recording's camera
+        return per_frame_probe(rec, a, fresh_cfg, env_cfg, train_w, test_w)
     fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
     fresh.proprio_normalizer.update(rec["proprio"][:, train_w].reshape(-1, rec["proprio"].shape[-1]))
     opt = torch.optim.Adam(fresh.parameters(), lr=a.lr)
