@@ -96,7 +96,8 @@ CAMERA_DIST_BANDS_M = (0.0, 1.0, 1.5, 2.0, 2.5, 4.0)  # the object's distance fr
 
 def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """For every recorded step, where the object was when its (delayed) depth frame was taken, and whether that is
-    known: the frame is `latency` steps old, from this episode, and the object was in flight then. -> (T, N, 3), (T, N)."""
+    known: the frame is `latency` steps old, from this episode, and the object was in flight then. -> its position
+    (T, N, 3) m, robot base frame; its distance from the palm then (T, N) m; known (T, N) bool."""
     T, N = rec["starts"].shape
     ep_step = torch.zeros(T, N, dtype=torch.long, device=rec["starts"].device)
     for t in range(1, T):
@@ -106,7 +107,7 @@ def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor]:
     taken = taken.clamp_min(0)
     world = torch.arange(N, device=ep_step.device).expand(T, N)
     valid &= ~rec["waiting"][taken, world]
-    return rec["obj_pos"][taken, world], valid
+    return rec["obj_pos"][taken, world], rec["target"][taken, world].norm(dim=-1), valid
 
 
 def seen_at_pixel(depth: torch.Tensor, pos: torch.Tensor, env_cfg, tol_m: float = 0.1) -> torch.Tensor:
@@ -144,18 +145,20 @@ def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slic
     """Can one 64x64 frame show where the object is? Trained and scored frame by frame, so no sequence to overfit."""
     if "obj_pos" not in rec:
         raise SystemExit(f"{a.recording} was recorded before --per-frame existed (no obj_pos/latency): record again")
-    label, valid = frame_labels(rec)
+    label, palm_dist, valid = frame_labels(rec)
     camera = torch.tensor(scene.CAMERA_POS, device=label.device)
 
     def frames(worlds: slice):
         sel = valid[:, worlds]
-        return rec["depth"][:, worlds][sel], label[:, worlds][sel]  # (M, 1, H, W) half, (M, 3)
-    train_depth, train_label = frames(train_w)
-    test_depth, test_label = frames(test_w)
+        return rec["depth"][:, worlds][sel], label[:, worlds][sel], palm_dist[:, worlds][sel]  # (M, 1, H, W), (M, 3)
+    train_depth, train_label, _ = frames(train_w)
+    test_depth, test_label, test_palm_dist = frames(test_w)
     print(f"per-frame: {len(train_label)} training frames, {len(test_label)} held-out frames (object in flight)")
     seen = seen_at_pixel(test_depth, test_label, env_cfg)
     print(f"the object is seen at its projected pixel in {float(seen.float().mean()):.1%} of the held-out frames "
-          f"(nearest return of the 3x3 pixels there within 10 cm of its depth)")
+          f"(nearest return of the 3x3 pixels there within 10 cm of its depth); by its distance from the palm: " +
+          ", ".join(f"{band} {float(seen[sel].float().mean()):.0%} of {int(sel.sum())}"
+                    for band, sel in distance_bands(test_palm_dist, torch.ones_like(seen)) if sel.any()))
     net = FrameNet(tuple(rec["depth"].shape[2:]), net_cfg).to(a.device)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)
     t0, step = time.time(), 0
