@@ -431,8 +431,15 @@ class StudentNetCfg:
     activation: str = "elu"
     depth_near: float = 0.1  # m: depth is mapped to [0, 1] over [near, far] (= CatchEnvCfg.depth_near/far)
     depth_far: float = 3.0  # m
+    # what the encoder reads: "nearness" = (far - depth) / (far - near), 0 where nothing is in range and 1 at near, or
+    # "depth" = (depth - near) / (far - near), 1 where nothing is. On a 64x64 toy image neither encoder learnt where a
+    # one-pixel object was from "depth" in 400 Adam steps, and both did from "nearness" (docs/benchmarks.md,
+    # "The object is in the frames"): an empty image should be zeros, so only things in range excite the filters
+    depth_input: str = "nearness"
     aux_dim: int = 3  # auxiliary head: the object's position relative to the palm, m (DextrAH-style aux loss)
     init_log_std: float = -1.0  # log sigma of the exploration noise used when acting stochastically
+    # what a saved net that lacks a field used (dataclass_from_dict fills them in): students before 2026-12-18 read depth
+    PREDATED: typing.ClassVar[dict] = {"depth_input": "depth"}
 
 
 class DepthProprioEncoder(nn.Module):
@@ -443,6 +450,9 @@ class DepthProprioEncoder(nn.Module):
         super().__init__()
         if cfg.encoder not in ("conv", "spatial_softmax"):
             raise ValueError(f"StudentNetCfg.encoder must be 'conv' or 'spatial_softmax', got {cfg.encoder!r}")
+        if cfg.depth_input not in ("nearness", "depth"):
+            raise ValueError(f"StudentNetCfg.depth_input must be 'nearness' or 'depth', got {cfg.depth_input!r}")
+        self.nearness = cfg.depth_input == "nearness"
         act = _ACTIVATIONS[cfg.activation]
         self.spatial_softmax = cfg.encoder == "spatial_softmax"
         if self.spatial_softmax:  # two stride-2 layers (1/4 of the image), then stride 1 to the keypoint maps
@@ -462,7 +472,11 @@ class DepthProprioEncoder(nn.Module):
             _, _, map_h, map_w = cnn_out_shape
             ys, xs = torch.meshgrid(torch.linspace(-1, 1, map_h), torch.linspace(-1, 1, map_w), indexing="ij")
             self.register_buffer("pixel_xy", torch.stack([xs.flatten(), ys.flatten()], dim=-1), persistent=False)
-            self.depth_pool = nn.AdaptiveAvgPool2d((map_h, map_w))
+            # the depth read at a keypoint is the nearest return of its map cell (a max-pool of nearness): an average
+            # would blend a 1-2 pixel object, which is what a throw is at 64x64 beyond ~1 m, into the background
+            img_h, img_w = depth_shape[1:]
+            self.nearest_pool = (nn.MaxPool2d((img_h // map_h, img_w // map_w))
+                                 if img_h % map_h == 0 and img_w % map_w == 0 else nn.AdaptiveMaxPool2d((map_h, map_w)))
             self.log_temperature = nn.Parameter(torch.zeros(()))  # learned softmax sharpness
             flat = 3 * int(cfg.keypoints)  # (x, y, depth) per keypoint
         else:
@@ -471,17 +485,20 @@ class DepthProprioEncoder(nn.Module):
         self.near, self.far = float(cfg.depth_near), float(cfg.depth_far)
         self.out_dim = cfg.cnn_features + int(proprio_dim)
 
-    def keypoints(self, depth: torch.Tensor) -> torch.Tensor:
-        """(M, 1, H, W) depth in [0, 1] -> (M, K, 3): each map's expected (x, y) in [-1, 1] and the depth there."""
-        logits = self.cnn(depth).flatten(2) * self.log_temperature.exp()  # (M, K, HW)
+    def keypoints(self, image: torch.Tensor) -> torch.Tensor:
+        """(M, 1, H, W) image in [0, 1] (nearness or depth, as cfg.depth_input) -> (M, K, 3): each map's expected
+        (x, y) in [-1, 1] and the image's value there, the nearest return of each map cell."""
+        logits = self.cnn(image).flatten(2) * self.log_temperature.exp()  # (M, K, HW)
         attention = torch.softmax(logits, dim=-1)
         xy = attention @ self.pixel_xy  # (M, K, 2)
-        depth_at = attention @ self.depth_pool(depth).flatten(2).transpose(1, 2)  # (M, K, 1)
-        return torch.cat([xy, depth_at], dim=-1)
+        nearest = self.nearest_pool(image) if self.nearness else -self.nearest_pool(-image)
+        value_at = attention @ nearest.flatten(2).transpose(1, 2)  # (M, K, 1)
+        return torch.cat([xy, value_at], dim=-1)
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        depth = (obs["depth"] - self.near) / (self.far - self.near)  # (M, 1, H, W) in [0, 1]
-        image = self.keypoints(depth).flatten(1) if self.spatial_softmax else self.cnn(depth)
+        depth01 = (obs["depth"] - self.near) / (self.far - self.near)  # (M, 1, H, W) in [0, 1]
+        image = 1.0 - depth01 if self.nearness else depth01
+        image = self.keypoints(image).flatten(1) if self.spatial_softmax else self.cnn(image)
         return torch.cat([self.cnn_out(image), obs["proprio"]], dim=-1)
 
 
@@ -828,7 +845,9 @@ def _build_from_flat(cls, flat: dict, prefix: str):
 
 def dataclass_from_dict(cls, d: dict):
     """Inverse of dataclasses.asdict for configs read back from a checkpoint: nested dataclasses rebuilt, lists ->
-    tuples; keys missing from d keep their defaults (older checkpoint); unknown keys are an error."""
+    tuples; keys missing from d keep their defaults (older checkpoint), or the value cls.PREDATED gives for a field that
+    changed its default; unknown keys are an error."""
+    d = {**getattr(cls, "PREDATED", {}), **d}
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(d) - names)

@@ -39,7 +39,7 @@ wp.config.enable_backward = False
 from env import CatchEnv  # noqa: E402
 from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_everything  # noqa: E402
 import scene  # noqa: E402
-from models import DepthProprioEncoder, StudentPolicy  # noqa: E402
+from models import DepthProprioEncoder, StudentNetCfg, StudentPolicy  # noqa: E402
 from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this script's own folder)
 from train_student import AUX_TARGET_SLICE, StudentCfg  # noqa: E402
 
@@ -110,13 +110,16 @@ def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor]:
     return rec["obj_pos"][taken, world], rec["target"][taken, world].norm(dim=-1), valid
 
 
-def seen_at_pixel(depth: torch.Tensor, pos: torch.Tensor, env_cfg, tol_m: float = 0.1) -> torch.Tensor:
-    """Whether each frame shows the object where the camera projects its centre: the nearest return of the 3x3 pixels
-    around that pixel is within tol_m of the centre's depth (False when it projects outside the image or beyond the
-    far clip, or something nearer hides it). depth (M, 1, H, W) m, pos (M, 3) robot base frame -> (M,) bool."""
+def pixel_readout(depth: torch.Tensor, pos: torch.Tensor, env_cfg, tol_m: float = 0.1):
+    """Where the camera projects the object's centre, what each frame reads there. seen: the nearest return of the 3x3
+    pixels around that pixel is within tol_m of the centre's depth (False when it projects outside the image or beyond
+    the far clip, or something nearer hides it). readout: that pixel's centre back-projected at that nearest depth, the
+    position an estimator told which pixel to look at would give. depth (M, 1, H, W) m, pos (M, 3) robot base frame
+    -> seen (M,) bool, readout (M, 3) m."""
+    cam_pos = torch.tensor(scene.CAMERA_POS, device=pos.device)
     cam = scene.look_at(scene.CAMERA_POS, env_cfg.depth_camera_target)
     rot = torch.tensor(wp.quat_to_matrix(cam.q), dtype=torch.float32, device=pos.device).reshape(3, 3)  # cols r, u, -f
-    rel = (pos - torch.tensor(scene.CAMERA_POS, device=pos.device)) @ rot  # (right, up, back)
+    rel = (pos - cam_pos) @ rot  # (right, up, back)
     ahead = -rel[:, 2]
     H, W = depth.shape[-2:]
     focal_px = (H / 2) / torch.tan(torch.tensor(env_cfg.depth_fov_deg / 2).deg2rad())
@@ -125,7 +128,9 @@ def seen_at_pixel(depth: torch.Tensor, pos: torch.Tensor, env_cfg, tol_m: float 
     inside = (ahead > env_cfg.depth_near) & (ahead < env_cfg.depth_far) & (u >= 1) & (u < W - 1) & (v >= 1) & (v < H - 1)
     u, v, m = u.clamp(1, W - 2), v.clamp(1, H - 2), torch.arange(len(pos), device=pos.device)
     nearest = torch.stack([depth[m, 0, v + dv, u + du].float() for dv in (-1, 0, 1) for du in (-1, 0, 1)]).min(0).values
-    return inside & ((nearest - ahead).abs() < tol_m)
+    seen = inside & ((nearest - ahead).abs() < tol_m)
+    ray = torch.stack([(u + 0.5 - W / 2) / focal_px, -(v + 0.5 - H / 2) / focal_px, -torch.ones_like(nearest)], -1)
+    return seen, cam_pos + (ray * nearest.unsqueeze(-1)) @ rot.T
 
 
 class FrameNet(torch.nn.Module):
@@ -154,7 +159,7 @@ def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slic
     train_depth, train_label, _ = frames(train_w)
     test_depth, test_label, test_palm_dist = frames(test_w)
     print(f"per-frame: {len(train_label)} training frames, {len(test_label)} held-out frames (object in flight)")
-    seen = seen_at_pixel(test_depth, test_label, env_cfg)
+    seen, readout = pixel_readout(test_depth, test_label, env_cfg)
     print(f"the object is seen at its projected pixel in {float(seen.float().mean()):.1%} of the held-out frames "
           f"(nearest return of the 3x3 pixels there within 10 cm of its depth); by its distance from the palm: " +
           ", ".join(f"{band} {float(seen[sel].float().mean()):.0%} of {int(sel.sum())}"
@@ -162,7 +167,7 @@ def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slic
     net = FrameNet(tuple(rec["depth"].shape[2:]), net_cfg).to(a.device)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)
     t0, step = time.time(), 0
-    while time.time() - t0 < a.train_minutes * 60:
+    while time.time() - t0 < a.train_minutes * 60 and step != a.max_steps:
         idx = torch.randint(0, len(train_label), (a.batch_chunks * 4,), device=a.device)
         depth = train_depth[idx].float()
         loss = (net(blinded(depth, net_cfg.depth_far) if a.blind else depth) - train_label[idx]).square().mean()
@@ -197,6 +202,7 @@ def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slic
     name = "per-frame net, blind" if a.blind else f"per-frame net ({net_cfg.encoder})"
     row(name, est)
     row(f"{name}, seen frames", est[seen], test_label[seen], dist[seen])
+    row("the true pixel's depth, seen frames (oracle)", readout[seen], test_label[seen], dist[seen])
 
 
 def main() -> None:
@@ -208,10 +214,13 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--train-minutes", type=float, default=10.0)
     p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many Adam steps (for A/Bs at equal steps)")
     p.add_argument("--batch-chunks", type=int, default=64)  # 16-step chunks per gradient step
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", default=None, help="the fresh net's StudentNetCfg.encoder (default: the student's)")
     p.add_argument("--recording", default=None, help="a .pt file: loaded if it exists, else written after recording")
+    p.add_argument("--depth-input", default=StudentNetCfg.depth_input, choices=("nearness", "depth"),
+                   help="the fresh net's StudentNetCfg.depth_input (the committed student reads depth)")
     p.add_argument("--blind", action="store_true", help="the control: the fresh net sees only far-value images")
     p.add_argument("--per-frame", action="store_true",
                    help="train a memoryless net to locate the object in single frames instead (its position when the "
@@ -239,7 +248,8 @@ def main() -> None:
           f"{int(rec['flying'].sum())} world-steps in flight")
     train_w, test_w = slice(0, a.worlds - a.held_out), slice(a.worlds - a.held_out, a.worlds)
 
-    fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder)
+    fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder,
+                                    depth_input=a.depth_input)
     if a.per_frame:
         env_cfg = make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student)  # the recording's camera
         return per_frame_probe(rec, a, fresh_cfg, env_cfg, train_w, test_w)
@@ -256,7 +266,7 @@ def main() -> None:
     n_chunks = data["depth"].shape[1]
     t0, step = time.time(), 0
     fresh.train()
-    while time.time() - t0 < a.train_minutes * 60:
+    while time.time() - t0 < a.train_minutes * 60 and step != a.max_steps:
         idx = torch.randint(0, n_chunks, (a.batch_chunks,), device=a.device)
         h = fresh.initial_hidden(a.batch_chunks)
         depth = data["depth"][:, idx].float()

@@ -54,23 +54,22 @@ def test_one_distillation_update_lowers_the_imitation_loss():
 
 @pytest.mark.parametrize("encoder", ["conv", "spatial_softmax"])
 def test_the_depth_encoder_can_learn_where_an_object_is_in_the_image(encoder):
-    """A near object (3x3 px at 0.5 m) anywhere on a 3 m background: the encoder's features, through one linear layer,
-    learn its pixel position to a tenth of the spread of positions (the aux head's job, on a toy image)."""
+    """A one-pixel object at 1 m (a throw beyond ~1 m at the student's 64x64) anywhere on a 3 m background: the
+    encoder's features, through one linear layer, learn its pixel position to 15% of the spread of positions in 400
+    Adam steps (the aux head's job, on a toy image). Reading depth instead of nearness, neither encoder learnt it."""
     torch.manual_seed(0)
-    px, batch = DEPTH[1], 64
-    encoder_net = DepthProprioEncoder(DEPTH, 4, StudentNetCfg(encoder=encoder))
+    shape, batch = (1, 64, 64), 64
+    encoder_net = DepthProprioEncoder(shape, 4, StudentNetCfg(encoder=encoder))
     head = torch.nn.Linear(encoder_net.out_dim, 2)
     optimizer = torch.optim.Adam([*encoder_net.parameters(), *head.parameters()], lr=3e-3)
 
     def images(n):
-        centre = torch.randint(1, px - 1, (n, 2))
-        depth = torch.full((n, *DEPTH), 3.0)
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                depth[torch.arange(n), 0, centre[:, 0] + dr, centre[:, 1] + dc] = 0.5
-        return {"depth": depth, "proprio": torch.zeros(n, 4)}, centre.float() / (px - 1) * 2 - 1
+        pixel = torch.randint(0, shape[1], (n, 2))
+        depth = torch.full((n, *shape), 3.0)
+        depth[torch.arange(n), 0, pixel[:, 0], pixel[:, 1]] = 1.0
+        return {"depth": depth, "proprio": torch.zeros(n, 4)}, pixel.float() / (shape[1] - 1) * 2 - 1
 
-    for _ in range(300):
+    for _ in range(400):
         obs, where = images(batch)
         loss = (head(encoder_net(obs)) - where).square().mean()
         optimizer.zero_grad()
@@ -79,7 +78,7 @@ def test_the_depth_encoder_can_learn_where_an_object_is_in_the_image(encoder):
     obs, where = images(512)
     with torch.no_grad():
         rms = (head(encoder_net(obs)) - where).square().mean().sqrt()
-    assert rms < 0.1 * where.std()
+    assert rms < 0.15 * where.std()
 
 
 class Negate(torch.nn.Module):
@@ -87,18 +86,25 @@ class Negate(torch.nn.Module):
         return -x
 
 
-def test_a_keypoint_sits_on_the_object_it_attends_to():
+@pytest.mark.parametrize("depth_input", ["nearness", "depth"])
+@pytest.mark.parametrize("object_px", [4, 1])
+def test_a_keypoint_sits_on_the_object_it_attends_to(object_px, depth_input):
     """spatial_softmax: a keypoint map that peaks where the object is gives that pixel's (x = column, y = row) in
-    [-1, 1] and the object's depth there. The maps are replaced by the (negated, pooled) image itself."""
-    encoder_net = DepthProprioEncoder((1, 64, 64), 4, StudentNetCfg(encoder="spatial_softmax", keypoints=1))
-    encoder_net.cnn = torch.nn.Sequential(torch.nn.AvgPool2d(4), Negate())  # maps at 1/4 of the image: near = high
+    [-1, 1] and the image's value there (its nearness, or its depth for older students), also for a one-pixel
+    object, which an averaged value would blend into the background. The maps are replaced by the pooled image."""
+    cfg = StudentNetCfg(encoder="spatial_softmax", keypoints=1, depth_input=depth_input)
+    encoder_net = DepthProprioEncoder((1, 64, 64), 4, cfg)
+    # maps at 1/4 of the image, highest where the object is
+    encoder_net.cnn = torch.nn.MaxPool2d(4) if depth_input == "nearness" else torch.nn.Sequential(Negate(),
+                                                                                                  torch.nn.MaxPool2d(4))
     with torch.no_grad():
         encoder_net.log_temperature.fill_(math.log(50.0))  # sharpened, so the near pixel wins
-    depth = torch.ones(1, 1, 64, 64)
-    depth[0, 0, 40:44, 8:12] = 0.2  # rows 40-43 -> map row 10 of 16; columns 8-11 -> map column 2
-    x, y, depth_there = encoder_net.keypoints(depth)[0, 0].tolist()
+    empty, at_object = (0.0, 0.8) if depth_input == "nearness" else (1.0, 0.2)
+    image = torch.full((1, 1, 64, 64), empty)
+    image[0, 0, 40:40 + object_px, 8:8 + object_px] = at_object  # rows 40-43 -> map row 10 of 16; columns 8-11 -> 2
+    x, y, value_there = encoder_net.keypoints(image)[0, 0].tolist()
     assert x == pytest.approx(2 / 15 * 2 - 1, abs=0.01) and y == pytest.approx(10 / 15 * 2 - 1, abs=0.01)
-    assert depth_there == pytest.approx(0.2, abs=0.01)
+    assert value_there == pytest.approx(at_object, abs=0.01)
 
 
 class ConstantTeacher(torch.nn.Module):
