@@ -438,7 +438,8 @@ class StudentNetCfg:
     depth_input: str = "nearness"
     aux_dim: int = 3  # auxiliary head: the object's position relative to the palm, m (DextrAH-style aux loss)
     init_log_std: float = -1.0  # log sigma of the exploration noise used when acting stochastically
-    # what a saved net that lacks a field used (dataclass_from_dict fills them in): students before 2026-12-18 read depth
+    # what a saved net that lacks a field used (dataclass_from_dict fills them in): students saved before 2026-12-18
+    # read depth
     PREDATED: typing.ClassVar[dict] = {"depth_input": "depth"}
 
 

@@ -125,7 +125,8 @@ def pixel_readout(depth: torch.Tensor, pos: torch.Tensor, env_cfg, tol_m: float 
     focal_px = (H / 2) / torch.tan(torch.tensor(env_cfg.depth_fov_deg / 2).deg2rad())
     u = (W / 2 + focal_px * rel[:, 0] / ahead.clamp_min(1e-3)).floor().long()
     v = (H / 2 - focal_px * rel[:, 1] / ahead.clamp_min(1e-3)).floor().long()
-    inside = (ahead > env_cfg.depth_near) & (ahead < env_cfg.depth_far) & (u >= 1) & (u < W - 1) & (v >= 1) & (v < H - 1)
+    in_range = (ahead > env_cfg.depth_near) & (ahead < env_cfg.depth_far)
+    inside = in_range & (u >= 1) & (u < W - 1) & (v >= 1) & (v < H - 1)
     u, v, m = u.clamp(1, W - 2), v.clamp(1, H - 2), torch.arange(len(pos), device=pos.device)
     nearest = torch.stack([depth[m, 0, v + dv, u + du].float() for dv in (-1, 0, 1) for du in (-1, 0, 1)]).min(0).values
     seen = inside & ((nearest - ahead).abs() < tol_m)
@@ -144,6 +145,24 @@ class FrameNet(torch.nn.Module):
 
     def forward(self, depth: torch.Tensor) -> torch.Tensor:
         return self.head(self.encoder({"depth": depth, "proprio": depth.new_zeros(depth.shape[0], 0)}))
+
+
+def fit(net: torch.nn.Module, a, batch_loss, log_every: int, what: str) -> int:
+    """Adam on batch_loss() for --train-minutes (or --max-steps); -> the steps taken. net is left in eval mode."""
+    opt = torch.optim.Adam(net.parameters(), lr=a.lr)
+    t0, step = time.time(), 0
+    net.train()
+    while time.time() - t0 < a.train_minutes * 60 and step != a.max_steps:
+        loss = batch_loss()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % log_every == 0:
+            print(f"  step {step}, {time.time() - t0:.0f} s: {what} {loss.item():.4f}")
+    net.eval()
+    print(f"trained {step} steps in {time.time() - t0:.0f} s")
+    return step
 
 
 def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slice) -> None:
@@ -165,24 +184,16 @@ def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slic
           ", ".join(f"{band} {float(seen[sel].float().mean()):.0%} of {int(sel.sum())}"
                     for band, sel in distance_bands(test_palm_dist, torch.ones_like(seen)) if sel.any()))
     net = FrameNet(tuple(rec["depth"].shape[2:]), net_cfg).to(a.device)
-    opt = torch.optim.Adam(net.parameters(), lr=a.lr)
-    t0, step = time.time(), 0
-    while time.time() - t0 < a.train_minutes * 60 and step != a.max_steps:
-        idx = torch.randint(0, len(train_label), (a.batch_chunks * 4,), device=a.device)
-        depth = train_depth[idx].float()
-        loss = (net(blinded(depth, net_cfg.depth_far) if a.blind else depth) - train_label[idx]).square().mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        step += 1
-        if step % 200 == 0:
-            print(f"  step {step}, {time.time() - t0:.0f} s: loss {loss.item():.4f} m^2 per axis")
-    net.eval()
+    seen_by = (lambda d: blinded(d.float(), net_cfg.depth_far)) if a.blind else (lambda d: d.float())
+
+    def batch_loss():
+        idx = torch.randint(0, len(train_label), (a.batch_chunks * 4,), device=a.device)  # frames
+        return (net(seen_by(train_depth[idx])) - train_label[idx]).square().mean()
+    fit(net, a, batch_loss, 200, "loss (m^2 per axis)")
     with torch.no_grad():
-        est = torch.cat([net(blinded(d.float(), net_cfg.depth_far) if a.blind else d.float())
-                         for d in test_depth.split(1024)])
-    print(f"trained {step} steps of {a.batch_chunks * 4} frames in {time.time() - t0:.0f} s")
-    print(f"\nheld-out worlds ({a.held_out}), per frame: RMS position error (m) by the object's distance from the camera")
+        est = torch.cat([net(seen_by(d)) for d in test_depth.split(1024)])
+    print(f"\nheld-out worlds ({a.held_out}), per frame: RMS position error (m) by the object's distance from the "
+          f"camera")
     dist = (test_label - camera).norm(dim=-1)
     bands = list(zip(CAMERA_DIST_BANDS_M[:-1], CAMERA_DIST_BANDS_M[1:]))
     print(f"{'':<44}" + "".join(f"{f'{lo:.1f}-{hi:.1f} m':>12}" for lo, hi in bands))
@@ -214,7 +225,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--train-minutes", type=float, default=10.0)
     p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--max-steps", type=int, default=None, help="stop after this many Adam steps (for A/Bs at equal steps)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="stop after this many Adam steps (for A/Bs at equal steps)")
     p.add_argument("--batch-chunks", type=int, default=64)  # 16-step chunks per gradient step
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", default=None, help="the fresh net's StudentNetCfg.encoder (default: the student's)")
@@ -255,7 +267,6 @@ def main() -> None:
         return per_frame_probe(rec, a, fresh_cfg, env_cfg, train_w, test_w)
     fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
     fresh.proprio_normalizer.update(rec["proprio"][:, train_w].reshape(-1, rec["proprio"].shape[-1]))
-    opt = torch.optim.Adam(fresh.parameters(), lr=a.lr)
     # chunks of SEQ_LEN steps of the training worlds, each started from zero state (as a fresh episode would be)
     T = (a.steps // SEQ_LEN) * SEQ_LEN
 
@@ -264,23 +275,15 @@ def main() -> None:
         return x.reshape(T // SEQ_LEN, SEQ_LEN, *x.shape[1:]).transpose(0, 1).reshape(SEQ_LEN, -1, *x.shape[2:])
     data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts")}
     n_chunks = data["depth"].shape[1]
-    t0, step = time.time(), 0
-    fresh.train()
-    while time.time() - t0 < a.train_minutes * 60 and step != a.max_steps:
+
+    def batch_loss():
         idx = torch.randint(0, n_chunks, (a.batch_chunks,), device=a.device)
-        h = fresh.initial_hidden(a.batch_chunks)
         depth = data["depth"][:, idx].float()
-        _, aux = fresh.sequence({"depth": blinded(depth, fresh_cfg.depth_far) if a.blind else depth, "proprio": data["proprio"][:, idx]},
-                                h, data["starts"][:, idx])
-        loss = (aux[..., :3] - data["target"][:, idx]).square().mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        step += 1
-        if step % 100 == 0:
-            print(f"  step {step}, {time.time() - t0:.0f} s: aux loss {loss.item():.4f}")
-    fresh.eval()
-    print(f"trained {step} steps of {a.batch_chunks} chunks in {time.time() - t0:.0f} s")
+        _, aux = fresh.sequence({"depth": blinded(depth, fresh_cfg.depth_far) if a.blind else depth,
+                                 "proprio": data["proprio"][:, idx]}, fresh.initial_hidden(a.batch_chunks),
+                                data["starts"][:, idx])
+        return (aux[..., :3] - data["target"][:, idx]).square().mean()
+    fit(fresh, a, batch_loss, 100, "aux loss")
     print(f"\nheld-out worlds ({a.held_out}), in flight: RMS position error (m) by true object-palm distance")
     truth = rec["target"][:, test_w]
     bands = list(distance_bands(truth.norm(dim=-1), rec["flying"][:, test_w]))

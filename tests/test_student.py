@@ -81,6 +81,23 @@ def test_the_depth_encoder_can_learn_where_an_object_is_in_the_image(encoder):
     assert rms < 0.15 * where.std()
 
 
+def test_a_student_saved_before_nearness_still_reads_depth():
+    """checkpoints/student.pt was trained on depth (empty = 1) before nearness became the default: it must load reading
+    depth, and act on a depth image as a net built to read depth does, or it would see every image inverted."""
+    from evaluate import load_student
+
+    committed = load_student(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                          "checkpoints/student.pt"), "cpu").student
+    assert committed.cfg.depth_input == "depth" and StudentNetCfg().depth_input == "nearness"
+    as_nearness = StudentPolicy(committed.obs_dims, committed.num_actions,
+                                dataclasses.replace(committed.cfg, depth_input="nearness"))
+    as_nearness.load_state_dict(committed.state_dict())
+    obs = {"depth": torch.rand(2, *committed.obs_dims["depth"]) * 3,
+           "proprio": torch.randn(2, committed.obs_dims["proprio"])}
+    with torch.no_grad():  # the setting is what decides how the same weights see the image
+        assert not torch.allclose(committed.trunk.encoder(obs), as_nearness.trunk.encoder(obs))
+
+
 class Negate(torch.nn.Module):
     def forward(self, x):
         return -x
