@@ -2,10 +2,11 @@
 
 Run from the repository root (2 CPU cores: recording took 128 s for 600 steps of 32 worlds, 442 s for 1200 steps of 64
 and 622 s for 1200 steps of 96, then --train-minutes of training; on a GPU, docs/gpu_session.sh PROBE_MIN; results in
-docs/benchmarks.md, "Where the committed student fails" and "More data for the probe"):
+docs/benchmarks.md, "Where the committed student fails", "More data for the probe" and "The object is in the
+frames"):
     python docs/student_perception_probe.py [--student checkpoints/student.pt] [--teacher checkpoints/teacher.pt]
         [--worlds 32] [--steps 600] [--train-minutes 10] [--encoder conv|spatial_softmax] [--recording FILE.pt]
-        [--blind] [--per-frame]
+        [--blind] [--per-frame] [--depth-input nearness|depth] [--max-steps N]
 
 Records depth + proprio sequences of the worlds with the teacher acting (so the hand moves as in a catch), in the
 committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the aux
@@ -22,7 +23,11 @@ the blind one has learnt nothing from the images.
 --per-frame asks the simpler question under it: can one delayed 64x64 frame show where the object was when it was taken?
 A memoryless net (the same encoder, no proprioception, a linear read-out) is trained frame by frame on the object's
 position (robot base frame) at the frame's own time, so there is no extrapolation over the latency and no sequence to
-overfit: tens of thousands of frames rather than a few hundred throws.
+overfit: tens of thousands of frames rather than a few hundred throws. Next to it, an oracle that reads the image at
+the object's projected pixel shows what the frames carry.
+
+The fresh nets read --depth-input (default: StudentNetCfg's, nearness); the committed student reads what it was trained
+on (depth).
 """
 import argparse
 import dataclasses
