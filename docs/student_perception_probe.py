@@ -76,17 +76,17 @@ def record(env, teacher, steps: int) -> dict:
 @torch.no_grad()
 def aux_estimates(net: StudentPolicy, rec: dict, worlds: slice, blind: bool = False) -> torch.Tensor:
     """The aux head's estimate at every recorded step of the given worlds, run as one sequence from zero state."""
-    depth, proprio, starts = rec["depth"][:, worlds].float(), rec["proprio"][:, worlds], rec["starts"][:, worlds]
-    if blind:
-        depth = blinded(depth, net.cfg.depth_far)
+    depth = as_seen(rec["depth"][:, worlds], net.cfg.depth_far, blind)
+    proprio, starts = rec["proprio"][:, worlds], rec["starts"][:, worlds]
     h = net.initial_hidden(depth.shape[1])
     _, aux = net.sequence({"depth": depth, "proprio": proprio}, h, starts)
     return aux[..., :3]
 
 
-def blinded(depth: torch.Tensor, far_m: float) -> torch.Tensor:
-    """Every pixel at the far value: the depth image (m) of an empty scene."""
-    return torch.full_like(depth, far_m)
+def as_seen(depth: torch.Tensor, far_m: float, blind: bool) -> torch.Tensor:
+    """Recorded depth (m, half) as the fresh net sees it: as float, or with --blind every pixel at the far value, the
+    image of an empty scene."""
+    return torch.full(depth.shape, far_m, device=depth.device) if blind else depth.float()
 
 
 def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
@@ -189,14 +189,13 @@ def per_frame_probe(rec: dict, a, net_cfg, env_cfg, train_w: slice, test_w: slic
           ", ".join(f"{band} {float(seen[sel].float().mean()):.0%} of {int(sel.sum())}"
                     for band, sel in distance_bands(test_palm_dist, torch.ones_like(seen)) if sel.any()))
     net = FrameNet(tuple(rec["depth"].shape[2:]), net_cfg).to(a.device)
-    seen_by = (lambda d: blinded(d.float(), net_cfg.depth_far)) if a.blind else (lambda d: d.float())
 
     def batch_loss():
         idx = torch.randint(0, len(train_label), (a.batch_chunks * 4,), device=a.device)  # frames
-        return (net(seen_by(train_depth[idx])) - train_label[idx]).square().mean()
+        return (net(as_seen(train_depth[idx], net_cfg.depth_far, a.blind)) - train_label[idx]).square().mean()
     fit(net, a, batch_loss, 200, "loss (m^2 per axis)")
     with torch.no_grad():
-        est = torch.cat([net(seen_by(d)) for d in test_depth.split(1024)])
+        est = torch.cat([net(as_seen(d, net_cfg.depth_far, a.blind)) for d in test_depth.split(1024)])
     print(f"\nheld-out worlds ({a.held_out}), per frame: RMS position error (m) by the object's distance from the "
           f"camera")
     dist = (test_label - camera).norm(dim=-1)
@@ -246,6 +245,7 @@ def main() -> None:
     a = p.parse_args()
     seed_everything(a.seed)
     student = load_student(a.student, a.device)
+    env_cfg = make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student)  # its camera, recorded or loaded
     t0 = time.time()
     if a.recording and os.path.isfile(a.recording):  # no teacher or env to build: the worlds are on disk
         rec = {k: v.to(a.device) for k, v in torch.load(a.recording, weights_only=True).items()}
@@ -255,7 +255,7 @@ def main() -> None:
         how = f"loaded from {a.recording}"
     else:
         teacher = load_teacher(a.teacher, a.device)
-        env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student))
+        env = CatchEnv(a.worlds, a.device, env_cfg)
         t0 = time.time()
         rec = record(env, teacher, a.steps)
         if a.recording:
@@ -268,7 +268,6 @@ def main() -> None:
     fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder,
                                     depth_input=a.depth_input)
     if a.per_frame:
-        env_cfg = make_env_cfg(EvalArgs(seed=a.seed), "train", policy=student)  # the recording's camera
         return per_frame_probe(rec, a, fresh_cfg, env_cfg, train_w, test_w)
     fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
     fresh.proprio_normalizer.update(rec["proprio"][:, train_w].reshape(-1, rec["proprio"].shape[-1]))
@@ -283,8 +282,7 @@ def main() -> None:
 
     def batch_loss():
         idx = torch.randint(0, n_chunks, (a.batch_chunks,), device=a.device)
-        depth = data["depth"][:, idx].float()
-        _, aux = fresh.sequence({"depth": blinded(depth, fresh_cfg.depth_far) if a.blind else depth,
+        _, aux = fresh.sequence({"depth": as_seen(data["depth"][:, idx], fresh_cfg.depth_far, a.blind),
                                  "proprio": data["proprio"][:, idx]}, fresh.initial_hidden(a.batch_chunks),
                                 data["starts"][:, idx])
         return (aux[..., :3] - data["target"][:, idx]).square().mean()
