@@ -431,6 +431,8 @@ class StudentNetCfg:
     activation: str = "elu"
     depth_near: float = 0.1  # m: depth is mapped to [0, 1] over [near, far] (= CatchEnvCfg.depth_near/far)
     depth_far: float = 3.0  # m
+    depth_fov_deg: float = 100.0  # deg, the camera's vertical field of view (= CatchEnvCfg.depth_fov_deg): keypoints are
+    #                               back-projected through it
     # what the encoder reads: "nearness" = (far - depth) / (far - near), 0 where nothing is in range and 1 at near, or
     # "depth" = (depth - near) / (far - near), 1 where nothing is. On a 64x64 toy image neither encoder learnt where a
     # one-pixel object was from "depth" in 400 Adam steps, and both did from "nearness" (docs/benchmarks.md,
@@ -479,7 +481,11 @@ class DepthProprioEncoder(nn.Module):
             self.nearest_pool = (nn.MaxPool2d((img_h // map_h, img_w // map_w))
                                  if img_h % map_h == 0 and img_w % map_w == 0 else nn.AdaptiveMaxPool2d((map_h, map_w)))
             self.log_temperature = nn.Parameter(torch.zeros(()))  # learned softmax sharpness
-            flat = 3 * int(cfg.keypoints)  # (x, y, depth) per keypoint
+            # a map cell's centre, in units of the image's half width and height (pixel_xy runs -1..1 over centres)
+            tan_up = math.tan(math.radians(cfg.depth_fov_deg) / 2)
+            self.register_buffer("ray_xy", torch.tensor([tan_up * img_w / img_h * (map_w - 1) / map_w,
+                                                         -tan_up * (map_h - 1) / map_h]), persistent=False)
+            flat = 6 * int(cfg.keypoints)  # (x, y, image value) and the point in the camera frame per keypoint
         else:
             flat = cnn_out_shape[-1]
         self.cnn_out = nn.Sequential(nn.Linear(flat, cfg.cnn_features), act())
@@ -487,14 +493,19 @@ class DepthProprioEncoder(nn.Module):
         self.out_dim = cfg.cnn_features + int(proprio_dim)
 
     def keypoints(self, image: torch.Tensor) -> torch.Tensor:
-        """(M, 1, H, W) image in [0, 1] (nearness or depth, as cfg.depth_input) -> (M, K, 3): each map's expected
-        (x, y) in [-1, 1] and the image's value there, the nearest return of each map cell."""
+        """(M, 1, H, W) image in [0, 1] (nearness or depth, as cfg.depth_input) -> (M, K, 6): each map's expected
+        (x, y) in [-1, 1], the image's value there (the nearest return of each map cell), and that point in the
+        camera frame (right, up, ahead; m)."""
         logits = self.cnn(image).flatten(2) * self.log_temperature.exp()  # (M, K, HW)
         attention = torch.softmax(logits, dim=-1)
         xy = attention @ self.pixel_xy  # (M, K, 2)
         nearest = self.nearest_pool(image) if self.nearness else -self.nearest_pool(-image)
         value_at = attention @ nearest.flatten(2).transpose(1, 2)  # (M, K, 1)
-        return torch.cat([xy, value_at], dim=-1)
+        # the camera geometry is fixed, so hand the net the 3-D point rather than have it learn the product of pixel
+        # and depth: on the per-frame probe that product is what the read-out layer could not fit (docs/benchmarks.md)
+        ahead_m = self.near + (self.far - self.near) * (1.0 - value_at if self.nearness else value_at)
+        point = torch.cat([xy * self.ray_xy * ahead_m, ahead_m], dim=-1)
+        return torch.cat([xy, value_at, point], dim=-1)
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         depth01 = (obs["depth"] - self.near) / (self.far - self.near)  # (M, 1, H, W) in [0, 1]

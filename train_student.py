@@ -480,7 +480,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
         os.makedirs(run_dir, exist_ok=True)
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump(dataclasses.asdict(cfg), f, indent=2)
-    net_cfg = dataclasses.replace(cfg.net, depth_near=env.cfg.depth_near, depth_far=env.cfg.depth_far)
+    net_cfg = dataclasses.replace(cfg.net, depth_near=env.cfg.depth_near, depth_far=env.cfg.depth_far,
+                                    depth_fov_deg=env.cfg.depth_fov_deg)
     student = StudentPolicy(env.obs_dims, env.num_actions, net_cfg).to(cfg.device)
     broadcast_module_(student)  # rank 0's initial weights on every rank
     optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)

@@ -119,9 +119,15 @@ def test_a_keypoint_sits_on_the_object_it_attends_to(object_px, depth_input):
     empty, at_object = (0.0, 0.8) if depth_input == "nearness" else (1.0, 0.2)
     image = torch.full((1, 1, 64, 64), empty)
     image[0, 0, 40:40 + object_px, 8:8 + object_px] = at_object  # rows 40-43 -> map row 10 of 16; columns 8-11 -> 2
-    x, y, value_there = encoder_net.keypoints(image)[0, 0].tolist()
+    x, y, value_there, right_m, up_m, ahead_m = encoder_net.keypoints(image)[0, 0].tolist()
     assert x == pytest.approx(2 / 15 * 2 - 1, abs=0.01) and y == pytest.approx(10 / 15 * 2 - 1, abs=0.01)
     assert value_there == pytest.approx(at_object, abs=0.01)
+    # the cell's centre (pixel 10, 42 of 64) back-projected at the object's depth through the 100 deg camera
+    object_m = 0.1 + 2.9 * 0.2
+    tan_up = math.tan(math.radians(cfg.depth_fov_deg) / 2)
+    assert ahead_m == pytest.approx(object_m, abs=0.01)
+    assert right_m == pytest.approx((10 - 32) / 32 * tan_up * object_m, abs=0.005)
+    assert up_m == pytest.approx(-(42 - 32) / 32 * tan_up * object_m, abs=0.005)
 
 
 class ConstantTeacher(torch.nn.Module):
