@@ -34,6 +34,7 @@ import math
 import os
 import sys
 import time
+import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -172,6 +173,10 @@ class CatchEnvCfg:
     depth_noise: float = 0.005  # m, Gaussian noise std per pixel (augmentation)
     depth_dropout: float = 0.01  # share of pixels set to far at random (augmentation: sensor holes)
     seed: int = 0
+    # fields added after checkpoints were first written, and the value the older checkpoints' runs had
+    # (models.dataclass_from_dict fills them in, as StudentNetCfg.PREDATED for the student's net)
+    PREDATED: typing.ClassVar[dict] = {"overhand_pose": "palm_down", "arm_action": "joint",
+                                       "depth_camera_target": scene.CAMERA_TARGET_FIRST}
 
     def validate(self) -> None:
         def pair(name, lo=None, hi=None):
@@ -226,15 +231,11 @@ class CatchEnvCfg:
                              f"camera at {scene.CAMERA_POS}, got {self.depth_camera_target!r}")
 
 
-# CatchEnvCfg fields added after checkpoints were first written, and the value the older checkpoints' runs had
-_PREDATED_CFG = {"overhand_pose": "palm_down", "arm_action": "joint", "depth_camera_target": scene.CAMERA_TARGET_FIRST}
-
-
 def saved_env_cfg(d: dict | None) -> dict:
     """A checkpoint's saved CatchEnvCfg dict with the fields it predates filled in as its run had them (so an older
     teacher is resumed and evaluated on the start poses it learned, not on today's defaults). None: the checkpoint
     saved none, so it predates them all."""
-    return {**_PREDATED_CFG, **(d or {})}
+    return {**CatchEnvCfg.PREDATED, **(d or {})}
 
 
 def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
