@@ -71,7 +71,7 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
 @pytest.mark.skipif(shutil.which("xz") is None, reason="the script packs its results with xz")
 def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     """The student-only session (TEACHER_MIN=0, STUDENT_RESUME): the perception probe (both encoders, the blind
-    control, the per-frame net), then the committed student, distilled from an older teacher, continues its counters
+    control, the per-frame nets), then the committed student, distilled from an older teacher, continues its counters
     and log under the committed teacher's curricula, and is evaluated."""
     from models import load_checkpoint
 
@@ -85,11 +85,12 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     # the perception probe ran first, once per PROBE_ENCODERS entry, the later ones on the first's recording, which is
     # then deleted
     assert log.index("perception probe: conv") < log.index("perception probe: blind") < \
-        log.index("perception probe: frame") < log.index("perception probe: spatial_softmax") < \
-        log.index("student distillation")
-    assert "8 worlds recorded" in log and log.count("8 worlds loaded from") == 3
+        log.index("perception probe: frame") < log.index("perception probe: frame_keypoints") < \
+        log.index("perception probe: spatial_softmax") < log.index("student distillation")
+    assert "8 worlds recorded" in log and log.count("8 worlds loaded from") == 4
     assert "fresh net (conv)" in log and "fresh net (spatial_softmax)" in log
     assert "fresh net, blind, aux loss only" in log and "per-frame net (conv)" in log
+    assert "per-frame net (spatial_softmax)" in log
     assert not (job / "probe_recording.pt").exists()
 
     updates = logged_updates(copy / "runs/student/progress.csv")
