@@ -420,8 +420,9 @@ class StudentNetCfg:
     cnn_features: int = 128  # linear layer after the convolutions; Isaac Lab dexsuite CNN ends at 128 too
     # "conv": the strided stack above, flattened. "spatial_softmax": keypoints (Levine et al. 2016, "End-to-end
     # training of deep visuomotor policies"): a softmax over each of the last conv layer's maps, kept at 1/4 of the
-    # image, gives that map's expected pixel (x, y) and the depth there: a position read out, rather than left for
-    # the flattened strided stack to carry (on the CPU probe it did no better yet: docs/benchmarks.md)
+    # image, gives that map's expected pixel (x, y), the nearness there and that point in metres: a position read
+    # out, rather than left for the flattened strided stack to carry (on the CPU per-frame probe it beat the strided
+    # stack at equal steps; no student has been trained with it yet: docs/benchmarks.md, "Keypoints in metres")
     encoder: str = "conv"
     keypoints: int = 32  # spatial_softmax: maps of the last conv layer, each one keypoint
     rnn_type: str = "gru"  # "gru" | "lstm", as the teacher
@@ -501,8 +502,8 @@ class DepthProprioEncoder(nn.Module):
         xy = attention @ self.pixel_xy  # (M, K, 2)
         nearest = self.nearest_pool(image) if self.nearness else -self.nearest_pool(-image)
         value_at = attention @ nearest.flatten(2).transpose(1, 2)  # (M, K, 1)
-        # the camera geometry is fixed, so hand the net the 3-D point rather than have it learn the product of pixel
-        # and depth: on the per-frame probe that product is what the read-out layer could not fit (docs/benchmarks.md)
+        # the camera is fixed, so hand the net the 3-D point rather than have it learn the product of pixel and depth:
+        # on the per-frame probe that cut the error on seen frames at 1.5-2.5 m by 29-40% (docs/benchmarks.md)
         ahead_m = self.near + (self.far - self.near) * (1.0 - value_at if self.nearness else value_at)
         point = torch.cat([xy * self.ray_xy * ahead_m, ahead_m], dim=-1)
         return torch.cat([xy, value_at, point], dim=-1)
