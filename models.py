@@ -422,7 +422,7 @@ class StudentNetCfg:
     # training of deep visuomotor policies"): a softmax over each of the last conv layer's maps, kept at 1/4 of the
     # image, gives that map's expected pixel (x, y), the nearness there and that point in metres: a position read
     # out, rather than left for the flattened strided stack to carry (on the CPU per-frame probe it beat the strided
-    # stack at equal steps; no student has been trained with it yet: docs/benchmarks.md, "Keypoints in metres")
+    # stack in 14% fewer steps; no student has been trained with it yet: docs/benchmarks.md, "Keypoints in metres")
     encoder: str = "conv"
     keypoints: int = 32  # spatial_softmax: maps of the last conv layer, each one keypoint
     rnn_type: str = "gru"  # "gru" | "lstm", as the teacher
