@@ -38,6 +38,7 @@ import math
 import os
 import sys
 import time
+import typing
 from dataclasses import dataclass, field
 
 import torch
@@ -47,7 +48,7 @@ from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, Checkpoin
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, dataclass_from_dict, gaussian_log_prob, init_distributed, load_policy, is_main, load_checkpoint,
                     load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
-from env import CatchEnvCfg, saved_env_cfg
+from env import CatchEnvCfg
 from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
 CHECKPOINT_FORMAT = STUDENT_FORMAT
@@ -105,6 +106,9 @@ class StudentCfg:
     depth_camera_target: tuple[float, float, float] = CatchEnvCfg.depth_camera_target
     checkpoint_every: int = 25  # updates
     net: StudentNetCfg = field(default_factory=StudentNetCfg)
+    # what a saved run that lacks a field used (dataclass_from_dict fills them in): students saved before the camera
+    # was levelled (2026-12-14) keep the aim they were trained with, the env's rule
+    PREDATED: typing.ClassVar[dict] = {"depth_camera_target": CatchEnvCfg.PREDATED["depth_camera_target"]}
 
 
 def resolve(cfg: StudentCfg) -> StudentCfg:
@@ -199,7 +203,7 @@ def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     ended them."""
     from env import CatchEnv
     saved = teacher_payload.get("config", {}).get("env")
-    base = dataclass_from_dict(CatchEnvCfg, saved_env_cfg(saved))  # evaluate.py's rule: no saved cfg predates all
+    base = dataclass_from_dict(CatchEnvCfg, saved or {})  # CatchEnvCfg.PREDATED: no saved cfg predates all
     env_cfg = dataclasses.replace(base, depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
                                   depth_camera_target=tuple(cfg.depth_camera_target),  # the student's, not the teacher's
                                   throw_curriculum=False, object_curriculum=False, toss_file=None, seed=cfg.seed + rank)
@@ -599,8 +603,6 @@ def config_from_argv(argv: list[str]) -> StudentCfg:
         return cfg
     saved = load_checkpoint(cfg.resume, "cpu", ("config",))["config"]
     saved.pop("device", None)  # the machine that resumes picks its own
-    # students saved before the camera was levelled (2026-12-14) keep the aim they were trained with: the env's rule
-    saved.setdefault("depth_camera_target", saved_env_cfg(None)["depth_camera_target"])
     return config_from_args(StudentCfg, argv, defaults=dataclass_from_dict(StudentCfg, saved))
 
 
