@@ -79,6 +79,11 @@ class StudentCfg:
     lr: float = 1e-3  # Adam; DextrAH peak 1e-3, rsl_rl distillation 1e-3
     lr_warmup_updates: int = 20  # linear warm-up from lr/100 (DextrAH warms up from 1e-5)
     aux_coef: float = 10.0  # weight of the object-position loss; DextrAH aux_coeff 10
+    # the object-position loss's truth, the object minus the palm (m): "observed", as the teacher observes it
+    # (obs["policy"]: as old as the depth frame and proprio beside it, with the env's 1 cm object-position noise);
+    # "now", noise-free and undelayed (obs["critic"]), which asks the student to extrapolate over the ~190 ms
+    # latency from images alone (docs/benchmarks.md, "The aux head's truth, as old as its frames")
+    aux_target: str = "observed"
     std_weighted: bool = True  # weight imitation by 1/sigma_teacher^2 (DextrAH); False: plain MSE (rsl_rl)
     action_noise: bool = True  # act with the student's own Gaussian noise (exploration around its mean)
     max_grad_norm: float = 1.0  # global gradient-norm clip, of the student and (separately) of the critic
@@ -107,8 +112,10 @@ class StudentCfg:
     checkpoint_every: int = 25  # updates
     net: StudentNetCfg = field(default_factory=StudentNetCfg)
     # what a saved run that lacks a field used (dataclass_from_dict fills them in): students saved before the camera
-    # was levelled (2026-12-14) keep the aim they were trained with, the env's rule
-    PREDATED: typing.ClassVar[dict] = {"depth_camera_target": CatchEnvCfg.PREDATED["depth_camera_target"]}
+    # was levelled (2026-12-14) keep the aim they were trained with, the env's rule; students saved before the
+    # observed aux truth (2026-12-18) keep the present one
+    PREDATED: typing.ClassVar[dict] = {"depth_camera_target": CatchEnvCfg.PREDATED["depth_camera_target"],
+                                       "aux_target": "now"}
 
 
 def resolve(cfg: StudentCfg) -> StudentCfg:
@@ -123,6 +130,8 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
         raise ValueError("seq_len must divide horizon and num_minibatches must divide num_envs")
     if cfg.ppo_coef < 0:
         raise ValueError(f"ppo_coef must be >= 0, got {cfg.ppo_coef}")
+    if cfg.aux_target not in ("observed", "now"):
+        raise ValueError(f"aux_target must be 'observed' or 'now', got {cfg.aux_target!r}")
     if cfg.ppo_coef > 0 and not cfg.action_noise:
         raise ValueError("ppo_coef > 0 needs action_noise: the PPO surrogate is over the student's sampled actions")
     return cfg
@@ -276,7 +285,7 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
         buf["depth"][t] = obs["depth"].half()
         buf["proprio"][t] = obs["proprio"]
         buf["starts"][t] = starts
-        buf["aux_target"][t] = obs["critic"][:, AUX_TARGET_SLICE]
+        buf["aux_target"][t] = obs["policy" if cfg.aux_target == "observed" else "critic"][:, AUX_TARGET_SLICE]
         label, h_t = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]}, h_t)
         buf["label"][t] = label
         if critic is not None:

@@ -4,7 +4,8 @@ Run from the repository root (CPU is enough: under 6 minutes on 2 cores with the
     python docs/student_aux_diagnosis.py [--checkpoint checkpoints/student.pt] [--worlds 32] [--steps 260]
 
 Rolls the student (deterministic, evaluation randomisation: full throw ranges, every training object, both modes) and
-compares its aux estimate of object-minus-palm with the truth the critic sees (noise-free, undelayed). Prints the
+compares its aux estimate of object-minus-palm with the truth it was trained on (its StudentCfg.aux_target: the
+critic's, noise-free and undelayed, for students saved before 2026-12-18; else as the teacher observes it). Prints the
 RMS error per axis, for each throw mode and for bands of the true object-palm distance, next to the spread of the
 truth itself (the RMS error of always guessing the band's mean: an estimate no better than that has learned nothing).
 Steps in the wait before a throw are left out.
@@ -21,8 +22,8 @@ wp.config.enable_backward = False
 
 from env import CatchEnv, MODE_NAMES  # noqa: E402
 from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
-from models import reset_hidden  # noqa: E402
-from train_student import AUX_TARGET_SLICE  # noqa: E402
+from models import dataclass_from_dict, load_checkpoint, reset_hidden  # noqa: E402
+from train_student import AUX_TARGET_SLICE, StudentCfg  # noqa: E402
 
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
 
@@ -43,6 +44,8 @@ def main() -> None:
     a = p.parse_args()
     seed_everything(a.seed)
     policy = load_student(a.checkpoint, a.device)
+    trained_on = dataclass_from_dict(StudentCfg, load_checkpoint(a.checkpoint, "cpu").get("config", {})).aux_target
+    truth_key = "policy" if trained_on == "observed" else "critic"
     student = policy.student
     env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
     policy.check_env(env)
@@ -54,7 +57,7 @@ def main() -> None:
         for _ in range(a.steps):
             hidden = reset_hidden(hidden, starts)
             action, aux, hidden = student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, hidden)
-            target = obs["critic"][:, AUX_TARGET_SLICE].clone()
+            target = obs[truth_key][:, AUX_TARGET_SLICE].clone()
             obs, _, done, info = env.step(action.clamp(-1.0, 1.0))
             est.append(aux[:, :3])
             truth.append(target)
@@ -64,7 +67,8 @@ def main() -> None:
     est, truth = torch.cat(est), torch.cat(truth)
     mode, flying = torch.cat(mode), torch.cat(flying)
     dist = truth.norm(dim=-1)
-    print(f"{a.checkpoint}: {int(flying.sum())} world-steps in flight ({a.worlds} worlds x {a.steps} steps)")
+    print(f"{a.checkpoint}: {int(flying.sum())} world-steps in flight ({a.worlds} worlds x {a.steps} steps); "
+          f"truth: {trained_on} (StudentCfg.aux_target)")
     print(f"{'subset':<24}{'steps':>7}  {'RMS error x/y/z (m)':>22}  {'spread of truth x/y/z (m)':>27}")
 
     def row(name: str, sel: torch.Tensor) -> None:

@@ -96,6 +96,16 @@ def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
     print(f"{name:<44}" + "".join(f"{c:>12}" for c in cells))
 
 
+def observed_target(rec: dict) -> torch.Tensor:
+    """The aux truth as the policy observations show it: at each step, the object minus the palm `latency` steps
+    earlier, when the depth frame and proprio of that step were taken (the env's ring buffer, without its noise; the
+    first steps of the recording, which have no past, keep the present). (T, N, 3) m."""
+    T, N = rec["starts"].shape
+    taken = (torch.arange(T, device=rec["latency"].device).unsqueeze(1) - rec["latency"]).clamp_min(0)
+    world = torch.arange(N, device=taken.device).expand(T, N)
+    return rec["target"][taken, world]
+
+
 CAMERA_DIST_BANDS_M = (0.0, 1.0, 1.5, 2.0, 2.5, 4.0)  # the object's distance from the camera, for --per-frame
 
 
@@ -241,6 +251,9 @@ def main() -> None:
     p.add_argument("--per-frame", action="store_true",
                    help="train a memoryless net to locate the object in single frames instead (its position when the "
                         "frame was taken, robot base frame)")
+    p.add_argument("--target", default="now", choices=("now", "observed"),
+                   help="the sequence probe's truth: the object minus the palm now, noise-free and undelayed (what "
+                        "the student's aux head is trained on), or as the policy observes it, latency steps old")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
@@ -264,6 +277,8 @@ def main() -> None:
     print(f"{a.steps} steps x {a.worlds} worlds {how} in {time.time() - t0:.0f} s; "
           f"{int(rec['flying'].sum())} world-steps in flight")
     train_w, test_w = slice(0, a.worlds - a.held_out), slice(a.worlds - a.held_out, a.worlds)
+    if a.target == "observed":  # what the teacher observes: as old as the depth frame and the proprio beside it
+        rec["target"] = observed_target(rec)
 
     fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder,
                                     depth_input=a.depth_input)

@@ -181,6 +181,57 @@ def test_dagger_labels_come_from_the_teacher_and_the_student_drives(depth_env_sm
     assert buf["depth"].float().max() <= env.cfg.depth_far and buf["depth"].float().min() >= env.cfg.depth_near - 0.05
 
 
+class TruthRecordingEnv:
+    """The env, keeping each observation's noise-free, undelayed object minus palm (the "now" aux truth)."""
+
+    def __init__(self, env):
+        self.env, self.truth, self.latency = env, [], []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self):
+        obs = self.env.reset()
+        self.truth.append(obs["critic"][:, ts.AUX_TARGET_SLICE].clone())
+        self.latency.append(self.env.obs_latency.clone())
+        return obs
+
+    def step(self, actions):
+        out = self.env.step(actions)
+        self.truth.append(out[0]["critic"][:, ts.AUX_TARGET_SLICE].clone())
+        self.latency.append(self.env.obs_latency.clone())  # resampled where an episode ended
+        return out
+
+
+def test_the_aux_truth_is_where_the_teacher_saw_the_object(depth_env_small):
+    """By default the student's object-position loss learns the object minus the palm as the teacher observed it, as
+    many steps back as the observation latency (when the depth frame beside it was taken), not where it is now."""
+    env = TruthRecordingEnv(depth_env_small)
+    cfg = small_cfg(horizon=24, seq_len=4, action_noise=False)
+    assert cfg.aux_target == "observed"
+    student = StudentPolicy(env.obs_dims, env.num_actions, TINY_STUDENT)
+    buf = ts.make_buffer(cfg, env, student)
+    obs = env.reset()  # every world throws now
+    N = cfg.num_envs
+    cursor = {"obs": obs, "h_student": student.initial_hidden(N), "h_teacher": ConstantTeacher(0.0).initial_hidden(N),
+              "starts": torch.ones(N, dtype=torch.bool)}
+    ts.collect(env, student, ConstantTeacher(0.0), buf, cursor, cfg)
+    truth, latency = torch.stack(env.truth), torch.stack(env.latency)  # (T + 1, N, ...): each observation's
+    lo, hi = env.cfg.obs_latency_steps
+    assert ((latency >= lo) & (latency <= hi)).all()
+    worlds, moved = torch.arange(N), []
+    for t in range(hi, cfg.horizon):
+        then = truth[t - latency[t], worlds]
+        # where the teacher saw it, within the env's 1 cm position noise
+        assert (buf["aux_target"][t] - then).norm(dim=-1).max() < 0.06, t
+        moved.append((truth[t] - then).norm(dim=-1))
+    assert torch.stack(moved).max() > 0.1  # so the present truth would have been a different one
+    # the students saved before this choice keep the present truth they were trained on
+    assert ts.dataclass_from_dict(ts.StudentCfg, {}).aux_target == "now"
+    with pytest.raises(ValueError, match="aux_target"):
+        small_cfg(aux_target="future")
+
+
 @pytest.mark.parametrize("encoder", ["conv", "spatial_softmax"])
 def test_onnx_export_matches_pytorch(tmp_path, encoder):
     ort = pytest.importorskip("onnxruntime")
