@@ -55,6 +55,8 @@ CHECKPOINT_FORMAT = STUDENT_FORMAT
 # index of the object-minus-palm vector in the critic (noise-free, undelayed) observation: proprio (74), then obj pos
 # (3), quat (4), lin vel (3), ang vel (3), then obj - palm (3); see CatchEnv._observe
 AUX_TARGET_SLICE = slice(74 + 13, 74 + 16)
+# StudentCfg.aux_target -> the observation that slice is read from
+AUX_TRUTH_OBS = {"observed": "policy", "now": "critic"}
 # decay per update of the imitation loss's running mean that --ppo-start-imitation is compared with (~10 updates)
 IMITATION_EMA_DECAY = 0.9
 
@@ -130,8 +132,8 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
         raise ValueError("seq_len must divide horizon and num_minibatches must divide num_envs")
     if cfg.ppo_coef < 0:
         raise ValueError(f"ppo_coef must be >= 0, got {cfg.ppo_coef}")
-    if cfg.aux_target not in ("observed", "now"):
-        raise ValueError(f"aux_target must be 'observed' or 'now', got {cfg.aux_target!r}")
+    if cfg.aux_target not in AUX_TRUTH_OBS:
+        raise ValueError(f"aux_target must be one of {tuple(AUX_TRUTH_OBS)}, got {cfg.aux_target!r}")
     if cfg.ppo_coef > 0 and not cfg.action_noise:
         raise ValueError("ppo_coef > 0 needs action_noise: the PPO surrogate is over the student's sampled actions")
     return cfg
@@ -285,7 +287,7 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
         buf["depth"][t] = obs["depth"].half()
         buf["proprio"][t] = obs["proprio"]
         buf["starts"][t] = starts
-        buf["aux_target"][t] = obs["policy" if cfg.aux_target == "observed" else "critic"][:, AUX_TARGET_SLICE]
+        buf["aux_target"][t] = obs[AUX_TRUTH_OBS[cfg.aux_target]][:, AUX_TARGET_SLICE]
         label, h_t = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]}, h_t)
         buf["label"][t] = label
         if critic is not None:

@@ -23,7 +23,7 @@ wp.config.enable_backward = False
 from env import CatchEnv, MODE_NAMES  # noqa: E402
 from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
 from models import dataclass_from_dict, load_checkpoint, reset_hidden  # noqa: E402
-from train_student import AUX_TARGET_SLICE, StudentCfg  # noqa: E402
+from train_student import AUX_TARGET_SLICE, AUX_TRUTH_OBS, StudentCfg  # noqa: E402
 
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
 
@@ -45,7 +45,6 @@ def main() -> None:
     seed_everything(a.seed)
     policy = load_student(a.checkpoint, a.device)
     trained_on = dataclass_from_dict(StudentCfg, load_checkpoint(a.checkpoint, "cpu").get("config", {})).aux_target
-    truth_key = "policy" if trained_on == "observed" else "critic"
     student = policy.student
     env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
     policy.check_env(env)
@@ -57,7 +56,7 @@ def main() -> None:
         for _ in range(a.steps):
             hidden = reset_hidden(hidden, starts)
             action, aux, hidden = student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, hidden)
-            target = obs[truth_key][:, AUX_TARGET_SLICE].clone()
+            target = obs[AUX_TRUTH_OBS[trained_on]][:, AUX_TARGET_SLICE].clone()
             obs, _, done, info = env.step(action.clamp(-1.0, 1.0))
             est.append(aux[:, :3])
             truth.append(target)

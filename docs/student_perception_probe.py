@@ -9,12 +9,14 @@ frames"):
         [--blind] [--per-frame] [--depth-input nearness|depth] [--max-steps N]
 
 Records depth + proprio sequences of the worlds with the teacher acting (so the hand moves as in a catch), in the
-committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the aux
-head is trained on (object minus palm, noise-free, undelayed). Then trains a fresh StudentPolicy network on the aux
-loss alone (no imitation), truncated BPTT over 16-step chunks of the first worlds, and reports the RMS error on the
-held-out worlds by distance band, next to the committed student's aux head on the same held-out steps and the spread
-of the truth (the error of guessing each band's mean). If the fresh network, trained on perception alone, locates the
-object far better than the committed student, the student's depth input is not the limit: its training is.
+committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the
+committed student's aux head was trained on (object minus palm, noise-free, undelayed; --target observed: as the
+policy observes it, as old as the frames, StudentCfg.aux_target's default now). Then trains a fresh StudentPolicy
+network on the aux loss alone (no imitation), truncated BPTT over 16-step chunks of the first worlds, and reports the
+RMS error on the held-out worlds by distance band, next to the committed student's aux head on the same held-out steps
+and the spread of the truth (the error of guessing each band's mean). If the fresh network, trained on perception
+alone, locates the object far better than the committed student, the student's depth input is not the limit: its
+training is.
 
 --blind is the control: the fresh net sees every depth pixel at the far value (an empty scene), so all it can learn
 from is proprioception (the teacher's arm reacting to the throw) and time. A depth-fed net that does no better than
@@ -99,7 +101,8 @@ def report(name: str, est: torch.Tensor, rec: dict, worlds: slice) -> None:
 def observed_target(rec: dict) -> torch.Tensor:
     """The aux truth as the policy observations show it: at each step, the object minus the palm `latency` steps
     earlier, when the depth frame and proprio of that step were taken (the env's ring buffer, without its noise; the
-    first steps of the recording, which have no past, keep the present). (T, N, 3) m."""
+    first steps of the recording, which have no past, take its first step's, as the env's history is filled at
+    reset). (T, N, 3) m."""
     T, N = rec["starts"].shape
     taken = (torch.arange(T, device=rec["latency"].device).unsqueeze(1) - rec["latency"]).clamp_min(0)
     world = torch.arange(N, device=taken.device).expand(T, N)
@@ -253,7 +256,8 @@ def main() -> None:
                         "frame was taken, robot base frame)")
     p.add_argument("--target", default="now", choices=("now", "observed"),
                    help="the sequence probe's truth: the object minus the palm now, noise-free and undelayed (what "
-                        "the student's aux head is trained on), or as the policy observes it, latency steps old")
+                        "the committed student's aux head learnt), or as the policy observes it, latency steps old "
+                        "(StudentCfg.aux_target's default)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
