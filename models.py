@@ -219,9 +219,10 @@ class RecurrentTrunk(nn.Module):
         y, state = self._rnn_step(x, state)
         return self._head(y, x), state
 
-    def sequence(self, obs_seq: dict[str, torch.Tensor], state0: torch.Tensor,
-                 episode_starts: torch.Tensor) -> torch.Tensor:
-        """obs_seq: dict of (T, B, ...), state0 (S, B, H), episode_starts (T, B) bool -> features (T, B, out_dim).
+    def sequence(self, obs_seq: dict[str, torch.Tensor], state0: torch.Tensor, episode_starts: torch.Tensor,
+                 return_input: bool = False):
+        """obs_seq: dict of (T, B, ...), state0 (S, B, H), episode_starts (T, B) bool -> features (T, B, out_dim), and
+        with return_input the encoder's output (T, B, F) too.
 
         The state is zeroed before every step t where episode_starts[t] (obs_seq[t] is a new episode's first obs), so a
         sequence may span episode boundaries. Step by step, since a reset can fall on any step of any row.
@@ -230,14 +231,16 @@ class RecurrentTrunk(nn.Module):
         flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs_seq.items()}  # (T*B, ...): encoder sees a batch
         x = self.encoder(flat).reshape(T, B, -1)  # (T, B, F)
         if self.segments:
-            return self._head(self._rnn_segments(x, state0, episode_starts), x)
-        state = state0
-        ys = []
-        for t in range(T):
-            state = reset_hidden(state, episode_starts[t])
-            y, state = self._rnn_step(x[t], state)
-            ys.append(y)
-        return self._head(torch.stack(ys), x)  # (T, B, out_dim)
+            ys = self._rnn_segments(x, state0, episode_starts)
+        else:
+            state, ys = state0, []
+            for t in range(T):
+                state = reset_hidden(state, episode_starts[t])
+                y, state = self._rnn_step(x[t], state)
+                ys.append(y)
+            ys = torch.stack(ys)
+        features = self._head(ys, x)  # (T, B, out_dim)
+        return (features, x) if return_input else features
 
     def _rnn_segments(self, x: torch.Tensor, state0: torch.Tensor, episode_starts: torch.Tensor) -> torch.Tensor:
         """The step loop's RNN outputs (T, B, H) from one RNN call: every row is cut at its episode starts into
@@ -440,6 +443,11 @@ class StudentNetCfg:
     # "The object is in the frames"): an empty image should be zeros, so only things in range excite the filters
     depth_input: str = "nearness"
     aux_dim: int = 3  # auxiliary head: the object's position relative to the palm, m (DextrAH-style aux loss)
+    # a second head, linear on the image features alone (no proprio, no memory), for StudentCfg.image_aux_coef: the
+    # aux head above reads the GRU, which on the CPU probe learnt the object from the proprio and time as well as it
+    # did from the images (docs/benchmarks.md, "The aux head's truth, as old as its frames"); this one can only be
+    # right by reading the frame
+    image_aux: bool = False
     init_log_std: float = -1.0  # log sigma of the exploration noise used when acting stochastically
     # what a saved net that lacks a field used (dataclass_from_dict fills them in): students saved before 2026-12-18
     # read depth
@@ -534,6 +542,7 @@ class StudentPolicy(nn.Module):
         nn.init.zeros_(self.action_mean.bias)
         self.log_std = nn.Parameter(torch.full((self.num_actions,), float(cfg.init_log_std)))
         self.aux_head = nn.Linear(self.trunk.out_dim, cfg.aux_dim)
+        self.image_aux_head = nn.Linear(cfg.cnn_features, 3) if cfg.image_aux else None
 
     def describe(self) -> dict:
         return {"obs_dims": {"depth": list(self.obs_dims["depth"]), "proprio": self.obs_dims["proprio"]},
@@ -554,10 +563,18 @@ class StudentPolicy(nn.Module):
         feat, hidden = self.trunk.step(self._inputs(obs), hidden)
         return self.action_mean(feat), self.aux_head(feat), hidden
 
-    def sequence(self, obs_seq: dict[str, torch.Tensor], hidden0: torch.Tensor, episode_starts: torch.Tensor):
-        """(T, B, ...) sequences with gradients (truncated BPTT) -> (action_mean (T, B, A), aux (T, B, aux_dim))."""
-        feat = self.trunk.sequence(self._inputs(obs_seq), hidden0, episode_starts)
-        return self.action_mean(feat), self.aux_head(feat)
+    def sequence(self, obs_seq: dict[str, torch.Tensor], hidden0: torch.Tensor, episode_starts: torch.Tensor,
+                 image_aux: bool = False):
+        """(T, B, ...) sequences with gradients (truncated BPTT) -> (action_mean (T, B, A), aux (T, B, aux_dim)), and
+        with image_aux the image head's estimate (T, B, 3) too: the object's position (m, robot base frame) when
+        each frame was taken, from that frame alone."""
+        feat, encoded = self.trunk.sequence(self._inputs(obs_seq), hidden0, episode_starts, return_input=True)
+        if not image_aux:
+            return self.action_mean(feat), self.aux_head(feat)
+        if self.image_aux_head is None:
+            raise ValueError("this student has no image head: build it with StudentNetCfg(image_aux=True)")
+        # the encoder's output is [image features, proprio]: the head sees the first part only
+        return self.action_mean(feat), self.aux_head(feat), self.image_aux_head(encoded[..., :self.cfg.cnn_features])
 
 
 class PolicyStep(nn.Module):

@@ -86,6 +86,12 @@ class StudentCfg:
     # "now", noise-free and undelayed (obs["critic"]), which asks the student to extrapolate over the ~190 ms
     # latency from images alone (docs/benchmarks.md, "The aux head's truth, as old as its frames")
     aux_target: str = "observed"
+    # weight of a second object-position loss, on a head that reads the image features alone (StudentNetCfg.image_aux,
+    # switched on by this): the object's position (m, robot base frame) when the frame was taken, from obs["policy"]
+    # (as old as the frame, 1 cm noise), over the frames taken with the object in flight or in the hand. The aux loss
+    # above goes through the GRU, which can meet it from the proprio and time alone; this one makes the encoder itself
+    # find the object. 0: no such head (docs/benchmarks.md, "An image head")
+    image_aux_coef: float = 0.0
     std_weighted: bool = True  # weight imitation by 1/sigma_teacher^2 (DextrAH); False: plain MSE (rsl_rl)
     action_noise: bool = True  # act with the student's own Gaussian noise (exploration around its mean)
     max_grad_norm: float = 1.0  # global gradient-norm clip, of the student and (separately) of the critic
@@ -134,6 +140,10 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
         raise ValueError(f"ppo_coef must be >= 0, got {cfg.ppo_coef}")
     if cfg.aux_target not in AUX_TRUTH_OBS:
         raise ValueError(f"aux_target must be one of {tuple(AUX_TRUTH_OBS)}, got {cfg.aux_target!r}")
+    if cfg.image_aux_coef < 0:
+        raise ValueError(f"image_aux_coef must be >= 0, got {cfg.image_aux_coef}")
+    if cfg.image_aux_coef > 0 and not cfg.net.image_aux:
+        cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, image_aux=True))
     if cfg.ppo_coef > 0 and not cfg.action_noise:
         raise ValueError("ppo_coef > 0 needs action_noise: the PPO surrogate is over the student's sampled actions")
     return cfg
@@ -253,6 +263,9 @@ def make_buffer(cfg: StudentCfg, env, student: StudentPolicy, critic: StudentCri
            "label": torch.zeros(T, N, env.num_actions, device=dev),
            "aux_target": torch.zeros(T, N, 3, device=dev),
            "h0": torch.zeros(C, student.trunk.state_size, N, student.trunk.rnn_hidden, device=dev)}  # per chunk
+    if cfg.image_aux_coef > 0:
+        buf["image_aux_target"] = torch.zeros(T, N, 3, device=dev)
+        buf["image_aux_mask"] = torch.zeros(T, N, dtype=torch.bool, device=dev)  # the object was thrown at frame time
     if critic is not None:
         buf.update({
             "critic_obs": {k: torch.zeros(T, N, env.obs_dims[k], device=dev) for k in critic.keys},
@@ -288,6 +301,9 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
         buf["proprio"][t] = obs["proprio"]
         buf["starts"][t] = starts
         buf["aux_target"][t] = obs[AUX_TRUTH_OBS[cfg.aux_target]][:, AUX_TARGET_SLICE]
+        if cfg.image_aux_coef > 0:  # obs["policy"] is as old as the frame; before the throw the object is parked
+            buf["image_aux_target"][t] = obs["policy"][:, slice(*env.obs_fields["obj_pos"][:2])]
+            buf["image_aux_mask"][t] = obs["policy"][:, env.obs_fields["thrown"][0]] > 0.5
         label, h_t = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]}, h_t)
         buf["label"][t] = label
         if critic is not None:
@@ -319,12 +335,19 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
     return cursor, {"success": succ, "episodes": ended}
 
 
-def distill_loss(mean: torch.Tensor, aux: torch.Tensor, batch: dict, teacher_std: torch.Tensor, cfg: StudentCfg):
-    """Imitation (+ aux) loss of the student's outputs on stored sequences, all (L, B, ...)."""
+def distill_loss(mean: torch.Tensor, aux: torch.Tensor, batch: dict, teacher_std: torch.Tensor, cfg: StudentCfg,
+                 image_aux: torch.Tensor | None = None):
+    """Imitation (+ aux) loss of the student's outputs on stored sequences, all (L, B, ...). With image_aux (the image
+    head's estimates) -> (total, imitation, aux, image aux), the last the mean over the frames of a thrown object."""
     weight = 1.0 / teacher_std.square() if cfg.std_weighted else torch.ones_like(teacher_std)
     imitation = ((mean - batch["label"]).square() * weight).mean()
     aux_loss = (aux - batch["aux_target"]).square().mean()
-    return imitation + cfg.aux_coef * aux_loss, imitation, aux_loss
+    total = imitation + cfg.aux_coef * aux_loss
+    if image_aux is None:
+        return total, imitation, aux_loss
+    mask = batch["image_aux_mask"].unsqueeze(-1).float()
+    image_loss = ((image_aux - batch["image_aux_target"]).square() * mask).sum() / (3 * mask.sum()).clamp_min(1.0)
+    return total + cfg.image_aux_coef * image_loss, imitation, aux_loss, image_loss
 
 
 def ppo_surrogate(mean: torch.Tensor, log_std: torch.Tensor, batch: dict, cfg: StudentCfg):
@@ -360,9 +383,11 @@ def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: tor
     def chunked_h0(h):  # (chunks, S, N, H) -> (S, chunks * N, H), columns as chunked()
         return h.permute(1, 0, 2, 3).reshape(h.shape[1], chunks * N, -1)
 
-    data = {k: chunked(buf[k]) for k in ("depth", "proprio", "starts", "label", "aux_target")}
+    image_aux = cfg.image_aux_coef > 0
+    data = {k: chunked(buf[k]) for k in ("depth", "proprio", "starts", "label", "aux_target")
+            + (("image_aux_target", "image_aux_mask") if image_aux else ())}
     h0 = chunked_h0(buf["h0"])
-    names = ["loss/total", "loss/imitation", "loss/aux"]
+    names = ["loss/total", "loss/imitation", "loss/aux"] + (["loss/image_aux"] if image_aux else [])
     if critic is not None:
         names += ["loss/value", "loss/ppo", "ppo/kl", "ppo/clip_frac"]
         # time-outs end an episode like any other end (TeacherCfg.bootstrap_timeouts default False)
@@ -387,10 +412,9 @@ def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: tor
             batch["h0"] = h0[:, mb]
             batch["starts"] = batch["starts"].clone()
             batch["starts"][0] = False  # h0 already is the state after any reset at the chunk's first step
-            mean, aux = student.sequence({"depth": batch["depth"].float(), "proprio": batch["proprio"]},
-                                         batch["h0"], batch["starts"])
-            loss, imitation, aux_loss = distill_loss(mean, aux, batch, teacher_std, cfg)
-            logged = [imitation, aux_loss]
+            mean, aux, *image_est = student.sequence({"depth": batch["depth"].float(), "proprio": batch["proprio"]},
+                                                     batch["h0"], batch["starts"], image_aux=image_aux)
+            loss, *logged = distill_loss(mean, aux, batch, teacher_std, cfg, *image_est)
             if ppo_active:
                 policy_loss, kl, clip_frac = ppo_surrogate(mean, student.log_std, batch, cfg)
                 loss = loss + cfg.ppo_coef * policy_loss

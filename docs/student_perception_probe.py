@@ -258,6 +258,9 @@ def main() -> None:
                    help="the sequence probe's truth: the object minus the palm now, noise-free and undelayed (what "
                         "the committed student's aux head learnt), or as the policy observes it, latency steps old "
                         "(StudentCfg.aux_target's default)")
+    p.add_argument("--image-aux-coef", type=float, default=0.0,
+                   help="the sequence probe adds this x the loss of an image head (StudentNetCfg.image_aux) on the "
+                        "object's position when each frame was taken, as StudentCfg.image_aux_coef")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
@@ -285,7 +288,7 @@ def main() -> None:
         rec["target"] = observed_target(rec)
 
     fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder,
-                                    depth_input=a.depth_input)
+                                    depth_input=a.depth_input, image_aux=a.image_aux_coef > 0)
     if a.per_frame:
         return per_frame_probe(rec, a, fresh_cfg, env_cfg, train_w, test_w)
     fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
@@ -296,16 +299,26 @@ def main() -> None:
     def chunk(x: torch.Tensor) -> torch.Tensor:  # (T, worlds, ...) -> (SEQ_LEN, chunks, ...)
         x = x[:T, train_w]
         return x.reshape(T // SEQ_LEN, SEQ_LEN, *x.shape[1:]).transpose(0, 1).reshape(SEQ_LEN, -1, *x.shape[2:])
-    data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts")}
+    if a.image_aux_coef > 0:  # the image head's truth: where the object was when the frame was taken (in flight)
+        if "obj_pos" not in rec:
+            raise SystemExit(f"{a.recording} was recorded before --image-aux-coef existed (no obj_pos): record again")
+        rec["frame_pos"], _, rec["frame_valid"] = frame_labels(rec)
+    data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts")
+            + (("frame_pos", "frame_valid") if a.image_aux_coef > 0 else ())}
     n_chunks = data["depth"].shape[1]
 
     def batch_loss():
         idx = torch.randint(0, n_chunks, (a.batch_chunks,), device=a.device)
-        _, aux = fresh.sequence({"depth": as_seen(data["depth"][:, idx], fresh_cfg.depth_far, a.blind),
-                                 "proprio": data["proprio"][:, idx]}, fresh.initial_hidden(a.batch_chunks),
-                                data["starts"][:, idx])
-        return (aux[..., :3] - data["target"][:, idx]).square().mean()
-    fit(fresh, a, batch_loss, 100, "aux loss")
+        _, aux, *image = fresh.sequence({"depth": as_seen(data["depth"][:, idx], fresh_cfg.depth_far, a.blind),
+                                         "proprio": data["proprio"][:, idx]}, fresh.initial_hidden(a.batch_chunks),
+                                        data["starts"][:, idx], image_aux=a.image_aux_coef > 0)
+        loss = (aux[..., :3] - data["target"][:, idx]).square().mean()
+        if image:  # the mean over the frames with a known position, as train_student's distill_loss
+            mask = data["frame_valid"][:, idx].unsqueeze(-1).float()
+            image_loss = ((image[0] - data["frame_pos"][:, idx]).square() * mask).sum() / (3 * mask.sum()).clamp_min(1)
+            loss = loss + a.image_aux_coef * image_loss
+        return loss
+    fit(fresh, a, batch_loss, 100, "aux loss" + (" + image aux" if a.image_aux_coef > 0 else ""))
     print(f"\nheld-out worlds ({a.held_out}), in flight: RMS position error (m) by true object-palm distance")
     truth = rec["target"][:, test_w]
     bands = list(distance_bands(truth.norm(dim=-1), rec["flying"][:, test_w]))
@@ -317,7 +330,10 @@ def main() -> None:
     report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w), rec,
            test_w)
     fresh_name = "fresh net, blind" if a.blind else f"fresh net ({fresh_cfg.encoder})"
-    report(f"{fresh_name}, aux loss only", aux_estimates(fresh, rec, test_w, a.blind), rec, test_w)
+    if a.image_aux_coef > 0:
+        fresh_name += f", image head x{a.image_aux_coef:g}"
+    report(f"{fresh_name}" + ("" if a.image_aux_coef > 0 else ", aux loss only"),
+           aux_estimates(fresh, rec, test_w, a.blind), rec, test_w)
 
 
 if __name__ == "__main__":

@@ -185,21 +185,25 @@ class TruthRecordingEnv:
     """The env, keeping each observation's noise-free, undelayed object minus palm (the "now" aux truth)."""
 
     def __init__(self, env):
-        self.env, self.truth, self.latency = env, [], []
+        self.env, self.truth, self.latency, self.obj_pos, self.waiting = env, [], [], [], []
 
     def __getattr__(self, name):
         return getattr(self.env, name)
 
     def reset(self):
         obs = self.env.reset()
+        self._record(obs)
+        return obs
+
+    def _record(self, obs):
         self.truth.append(obs["critic"][:, ts.AUX_TARGET_SLICE].clone())
         self.latency.append(self.env.obs_latency.clone())
-        return obs
+        self.obj_pos.append(obs["critic"][:, slice(*self.env.obs_fields["obj_pos"][:2])].clone())
+        self.waiting.append(self.env.waiting.clone())
 
     def step(self, actions):
         out = self.env.step(actions)
-        self.truth.append(out[0]["critic"][:, ts.AUX_TARGET_SLICE].clone())
-        self.latency.append(self.env.obs_latency.clone())  # resampled where an episode ended
+        self._record(out[0])  # the latency is resampled where an episode ended
         return out
 
 
@@ -230,6 +234,66 @@ def test_the_aux_truth_is_where_the_teacher_saw_the_object(depth_env_small):
     assert ts.dataclass_from_dict(ts.StudentCfg, {}).aux_target == "now"
     with pytest.raises(ValueError, match="aux_target"):
         small_cfg(aux_target="future")
+
+
+def test_the_image_head_learns_where_each_frame_saw_the_thrown_object(depth_env_small):
+    """With image_aux_coef the student gets a head on its image features, trained on the object's position when each
+    depth frame was taken (robot base frame), over the frames that show a thrown object only; one update trains it."""
+    env = TruthRecordingEnv(depth_env_small)
+    cfg = small_cfg(horizon=24, seq_len=4, action_noise=False, image_aux_coef=1.0)
+    assert cfg.net.image_aux  # the coefficient builds the head
+    student = StudentPolicy(env.obs_dims, env.num_actions, dataclasses.replace(TINY_STUDENT, image_aux=True))
+    buf = ts.make_buffer(cfg, env, student)
+    N = cfg.num_envs
+    env.reset()  # every world throws now; then the first world's episode ends, so it waits for its next throw
+    env.env._begin_wait(torch.arange(N) == 0)
+    obs, _, done, _ = env.step(torch.zeros(N, env.num_actions))
+    cursor = {"obs": obs, "h_student": student.initial_hidden(N), "h_teacher": ConstantTeacher(0.0).initial_hidden(N),
+              "starts": done.clone()}
+    ts.collect(env, student, ConstantTeacher(0.0), buf, cursor, cfg)
+    # the recorded observations: reset, the step above, then collect's (buf[t] is env's t + 1)
+    obj_pos, latency, waiting = (torch.stack(x)[1:] for x in (env.obj_pos, env.latency, env.waiting))
+    worlds, checked = torch.arange(N), 0
+    for t in range(env.cfg.obs_latency_steps[1], cfg.horizon):
+        taken = t - latency[t]
+        # the frame shows a thrown object exactly where the object was not waiting when the frame was taken
+        assert torch.equal(buf["image_aux_mask"][t], ~waiting[taken, worlds]), t
+        sel = buf["image_aux_mask"][t]
+        err = (buf["image_aux_target"][t] - obj_pos[taken, worlds]).norm(dim=-1)[sel]
+        assert (err < 0.06).all(), t  # within the env's 1 cm position noise
+        checked += int(sel.sum())
+    assert checked > 0 and not buf["image_aux_mask"].all()  # some frames were taken while the first world waited
+    before = dict(student.image_aux_head.named_parameters())
+    before = {k: v.detach().clone() for k, v in before.items()}
+    stats = ts.update(student, torch.optim.Adam(student.parameters(), lr=1e-3), buf, torch.ones(env.num_actions), cfg,
+                      torch.Generator().manual_seed(0))
+    assert math.isfinite(stats["loss/image_aux"]) and stats["loss/image_aux"] > 0
+    assert any(not torch.equal(before[k], v) for k, v in student.image_aux_head.named_parameters())
+
+
+def test_the_image_head_reads_the_frame_alone():
+    """The image head's estimate depends on the depth frame only: not on proprioception, memory or episode starts."""
+    torch.manual_seed(0)
+    student = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS, dataclasses.replace(TINY_STUDENT,
+                                                                                              image_aux=True))
+    T, B = 5, 3
+    depth, proprio = torch.rand(T, B, *DEPTH) * 3, torch.randn(T, B, PROPRIO)
+    starts = torch.zeros(T, B, dtype=torch.bool)
+    with torch.no_grad():
+        _, aux, image = student.sequence({"depth": depth, "proprio": proprio}, student.initial_hidden(B), starts,
+                                         image_aux=True)
+        _, aux2, image2 = student.sequence({"depth": depth, "proprio": proprio + 1.0},
+                                           torch.randn(1, B, TINY_STUDENT.rnn_hidden), starts | True, image_aux=True)
+        _, _, image3 = student.sequence({"depth": depth.roll(1, dims=-1), "proprio": proprio},
+                                        student.initial_hidden(B), starts, image_aux=True)
+    assert image.shape == (T, B, 3)
+    assert torch.allclose(image, image2, atol=1e-6) and not torch.allclose(aux, aux2, atol=1e-3)
+    assert not torch.allclose(image, image3, atol=1e-4)
+    plain = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS, TINY_STUDENT)
+    with pytest.raises(ValueError, match="image head"):
+        plain.sequence({"depth": depth, "proprio": proprio}, plain.initial_hidden(B), starts, image_aux=True)
+    with pytest.raises(ValueError, match="image_aux_coef"):
+        small_cfg(image_aux_coef=-1.0)
 
 
 @pytest.mark.parametrize("encoder", ["conv", "spatial_softmax"])
