@@ -334,6 +334,20 @@ def main() -> None:
         fresh_name += f", image head x{a.image_aux_coef:g}"
     report(f"{fresh_name}" + ("" if a.image_aux_coef > 0 else ", aux loss only"),
            aux_estimates(fresh, rec, test_w, a.blind), rec, test_w)
+    if a.image_aux_coef > 0:  # the image head itself, on the frames it was trained on (position when taken)
+        with torch.no_grad():
+            _, _, image = fresh.sequence({"depth": as_seen(rec["depth"][:, test_w], fresh_cfg.depth_far, a.blind),
+                                          "proprio": rec["proprio"][:, test_w]}, fresh.initial_hidden(a.held_out),
+                                         rec["starts"][:, test_w], image_aux=True)
+        valid, label = rec["frame_valid"][:, test_w], rec["frame_pos"][:, test_w]
+        dist = (label - torch.tensor(scene.CAMERA_POS, device=label.device)).norm(dim=-1)
+        cells = []
+        for lo, hi in zip(CAMERA_DIST_BANDS_M[:-1], CAMERA_DIST_BANDS_M[1:]):
+            sel = valid & (dist >= lo) & (dist < hi)
+            cells.append(f"{lo:.1f}-{hi:.1f} m {float((image[sel] - label[sel]).square().sum(-1).mean().sqrt()):.3f}"
+                         f" ({int(sel.sum())})" if sel.any() else f"{lo:.1f}-{hi:.1f} m -")
+        print("image head, held-out frames of a thrown object: RMS error (m) of its position when the frame was "
+              "taken, by its distance from the camera: " + ", ".join(cells))
 
 
 if __name__ == "__main__":
