@@ -210,11 +210,12 @@ class StudentRecurrentPolicy:
     """The depth student (models.StudentPolicy): action means from obs["depth"] and obs["proprio"], its GRU state
     zeroed at the first observation of each episode."""
 
-    def __init__(self, student, path: str = "", trained_env: dict | None = None):
+    def __init__(self, student, path: str = "", trained_env: dict | None = None, trained_cfg: dict | None = None):
         self.student = student.eval()
         self.path = path
         self.hidden = None
         self.trained_env = trained_env or {}  # the CatchEnvCfg the checkpoint's run used ({}: unknown)
+        self.trained_cfg = trained_cfg or {}  # the StudentCfg of that run, as saved ({}: unknown)
 
     def env_overrides(self) -> dict:
         """The CatchEnvCfg fields the student's inputs need: the depth camera at its trained size, range and aim."""
@@ -249,7 +250,8 @@ def load_student(path: str, device) -> StudentRecurrentPolicy:
     """A train_student.py checkpoint -> deterministic depth policy. Raises CheckpointError with one clear line."""
     from env import saved_env_cfg
     student, payload = load_policy(path, "cpu", "student")
-    return StudentRecurrentPolicy(student.to(device), path, saved_env_cfg(payload.get("env_cfg")))
+    return StudentRecurrentPolicy(student.to(device), path, saved_env_cfg(payload.get("env_cfg")),
+                                  payload.get("config"))
 
 
 class StillPolicy:

@@ -22,7 +22,7 @@ wp.config.enable_backward = False
 
 from env import CatchEnv, MODE_NAMES  # noqa: E402
 from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
-from models import dataclass_from_dict, load_checkpoint, reset_hidden  # noqa: E402
+from models import dataclass_from_dict, reset_hidden  # noqa: E402
 from train_student import AUX_TARGET_SLICE, AUX_TRUTH_OBS, StudentCfg  # noqa: E402
 
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
@@ -44,7 +44,7 @@ def main() -> None:
     a = p.parse_args()
     seed_everything(a.seed)
     policy = load_student(a.checkpoint, a.device)
-    trained_on = dataclass_from_dict(StudentCfg, load_checkpoint(a.checkpoint, "cpu").get("config", {})).aux_target
+    trained_on = dataclass_from_dict(StudentCfg, policy.trained_cfg).aux_target
     student = policy.student
     env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
     policy.check_env(env)
