@@ -336,6 +336,13 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
     return cursor, {"success": succ, "episodes": ended}
 
 
+def masked_square_error(est: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error per component of (..., D) estimates over the positions where mask (...) is True; 0 where
+    none is."""
+    weight = mask.unsqueeze(-1).float()
+    return ((est - target).square() * weight).sum() / (est.shape[-1] * weight.sum()).clamp_min(1.0)
+
+
 def distill_loss(mean: torch.Tensor, aux: torch.Tensor, batch: dict, teacher_std: torch.Tensor, cfg: StudentCfg,
                  image_aux: torch.Tensor | None = None):
     """Imitation (+ aux) loss of the student's outputs on stored sequences, all (L, B, ...). With image_aux (the image
@@ -346,8 +353,7 @@ def distill_loss(mean: torch.Tensor, aux: torch.Tensor, batch: dict, teacher_std
     total = imitation + cfg.aux_coef * aux_loss
     if image_aux is None:
         return total, imitation, aux_loss
-    mask = batch["image_aux_mask"].unsqueeze(-1).float()
-    image_loss = ((image_aux - batch["image_aux_target"]).square() * mask).sum() / (3 * mask.sum()).clamp_min(1.0)
+    image_loss = masked_square_error(image_aux, batch["image_aux_target"], batch["image_aux_mask"])
     return total + cfg.image_aux_coef * image_loss, imitation, aux_loss, image_loss
 
 

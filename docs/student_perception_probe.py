@@ -48,7 +48,7 @@ from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_ev
 import scene  # noqa: E402
 from models import DepthProprioEncoder, StudentNetCfg, StudentPolicy  # noqa: E402
 from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this script's own folder)
-from train_student import AUX_TARGET_SLICE, StudentCfg  # noqa: E402
+from train_student import AUX_TARGET_SLICE, StudentCfg, masked_square_error  # noqa: E402
 
 SEQ_LEN = StudentCfg.seq_len  # steps per TBPTT chunk, as the student trains
 
@@ -76,13 +76,14 @@ def record(env, teacher, steps: int) -> dict:
 
 
 @torch.no_grad()
-def aux_estimates(net: StudentPolicy, rec: dict, worlds: slice, blind: bool = False) -> torch.Tensor:
-    """The aux head's estimate at every recorded step of the given worlds, run as one sequence from zero state."""
+def aux_estimates(net: StudentPolicy, rec: dict, worlds: slice, blind: bool = False, image_aux: bool = False):
+    """The aux head's estimate at every recorded step of the given worlds, run as one sequence from zero state, and the
+    image head's with image_aux (else None)."""
     depth = as_seen(rec["depth"][:, worlds], net.cfg.depth_far, blind)
     proprio, starts = rec["proprio"][:, worlds], rec["starts"][:, worlds]
     h = net.initial_hidden(depth.shape[1])
-    _, aux = net.sequence({"depth": depth, "proprio": proprio}, h, starts)
-    return aux[..., :3]
+    _, aux, *image = net.sequence({"depth": depth, "proprio": proprio}, h, starts, image_aux=image_aux)
+    return aux[..., :3], (image[0] if image_aux else None)
 
 
 def as_seen(depth: torch.Tensor, far_m: float, blind: bool) -> torch.Tensor:
@@ -313,10 +314,9 @@ def main() -> None:
                                          "proprio": data["proprio"][:, idx]}, fresh.initial_hidden(a.batch_chunks),
                                         data["starts"][:, idx], image_aux=a.image_aux_coef > 0)
         loss = (aux[..., :3] - data["target"][:, idx]).square().mean()
-        if image:  # the mean over the frames with a known position, as train_student's distill_loss
-            mask = data["frame_valid"][:, idx].unsqueeze(-1).float()
-            image_loss = ((image[0] - data["frame_pos"][:, idx]).square() * mask).sum() / (3 * mask.sum()).clamp_min(1)
-            loss = loss + a.image_aux_coef * image_loss
+        if image:  # over the frames with a known position, as train_student's distill_loss
+            loss = loss + a.image_aux_coef * masked_square_error(image[0], data["frame_pos"][:, idx],
+                                                                 data["frame_valid"][:, idx])
         return loss
     fit(fresh, a, batch_loss, 100, "aux loss" + (" + image aux" if a.image_aux_coef > 0 else ""))
     print(f"\nheld-out worlds ({a.held_out}), in flight: RMS position error (m) by true object-palm distance")
@@ -327,18 +327,14 @@ def main() -> None:
     for _, sel in bands:
         band_mean[sel] = truth[sel].mean(0)
     report("guess the band's mean (spread)", band_mean, rec, test_w)
-    report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w), rec,
+    report(f"committed student ({os.path.basename(a.student)})", aux_estimates(student.student, rec, test_w)[0], rec,
            test_w)
     fresh_name = "fresh net, blind" if a.blind else f"fresh net ({fresh_cfg.encoder})"
     if a.image_aux_coef > 0:
         fresh_name += f", image head x{a.image_aux_coef:g}"
-    report(f"{fresh_name}" + ("" if a.image_aux_coef > 0 else ", aux loss only"),
-           aux_estimates(fresh, rec, test_w, a.blind), rec, test_w)
-    if a.image_aux_coef > 0:  # the image head itself, on the frames it was trained on (position when taken)
-        with torch.no_grad():
-            _, _, image = fresh.sequence({"depth": as_seen(rec["depth"][:, test_w], fresh_cfg.depth_far, a.blind),
-                                          "proprio": rec["proprio"][:, test_w]}, fresh.initial_hidden(a.held_out),
-                                         rec["starts"][:, test_w], image_aux=True)
+    aux, image = aux_estimates(fresh, rec, test_w, a.blind, image_aux=a.image_aux_coef > 0)
+    report(f"{fresh_name}" + ("" if a.image_aux_coef > 0 else ", aux loss only"), aux, rec, test_w)
+    if image is not None:  # the image head itself, on the frames it was trained on (position when taken)
         valid, label = rec["frame_valid"][:, test_w], rec["frame_pos"][:, test_w]
         dist = (label - torch.tensor(scene.CAMERA_POS, device=label.device)).norm(dim=-1)
         cells = []

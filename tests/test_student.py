@@ -263,8 +263,7 @@ def test_the_image_head_learns_where_each_frame_saw_the_thrown_object(depth_env_
         assert (err < 0.06).all(), t  # within the env's 1 cm position noise
         checked += int(sel.sum())
     assert checked > 0 and not buf["image_aux_mask"].all()  # some frames were taken while the first world waited
-    before = dict(student.image_aux_head.named_parameters())
-    before = {k: v.detach().clone() for k, v in before.items()}
+    before = {k: v.detach().clone() for k, v in student.image_aux_head.named_parameters()}
     stats = ts.update(student, torch.optim.Adam(student.parameters(), lr=1e-3), buf, torch.ones(env.num_actions), cfg,
                       torch.Generator().manual_seed(0))
     assert math.isfinite(stats["loss/image_aux"]) and stats["loss/image_aux"] > 0
