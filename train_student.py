@@ -53,10 +53,7 @@ from env import CatchEnvCfg
 from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
 CHECKPOINT_FORMAT = STUDENT_FORMAT
-# index of the object-minus-palm vector in the critic (noise-free, undelayed) observation: proprio (74), then obj pos
-# (3), quat (4), lin vel (3), ang vel (3), then obj - palm (3); see CatchEnv._observe
-AUX_TARGET_SLICE = slice(74 + 13, 74 + 16)
-# StudentCfg.aux_target -> the observation that slice is read from
+# StudentCfg.aux_target -> the observation its truth, the object minus the palm (CatchEnv.obs_fields), is read from
 AUX_TRUTH_OBS = {"observed": "policy", "now": "critic"}
 # decay per update of the imitation loss's running mean that --ppo-start-imitation is compared with (~10 updates)
 IMITATION_EMA_DECAY = 0.9
@@ -301,10 +298,10 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
         buf["depth"][t] = obs["depth"].half()
         buf["proprio"][t] = obs["proprio"]
         buf["starts"][t] = starts
-        buf["aux_target"][t] = obs[AUX_TRUTH_OBS[cfg.aux_target]][:, AUX_TARGET_SLICE]
+        buf["aux_target"][t] = env.obs_field(obs[AUX_TRUTH_OBS[cfg.aux_target]], "obj_minus_palm")
         if cfg.image_aux_coef > 0:  # obs["policy"] is as old as the frame; before the throw the object is parked
-            buf["image_aux_target"][t] = obs["policy"][:, slice(*env.obs_fields["obj_pos"][:2])]
-            buf["image_aux_mask"][t] = obs["policy"][:, env.obs_fields["thrown"][0]] > 0.5
+            buf["image_aux_target"][t] = env.obs_field(obs["policy"], "obj_pos")
+            buf["image_aux_mask"][t] = env.obs_field(obs["policy"], "thrown")[:, 0] > 0.5
         label, h_t = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]}, h_t)
         buf["label"][t] = label
         if critic is not None:

@@ -23,7 +23,7 @@ wp.config.enable_backward = False
 from env import CatchEnv, MODE_NAMES  # noqa: E402
 from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
 from models import dataclass_from_dict, reset_hidden  # noqa: E402
-from train_student import AUX_TARGET_SLICE, AUX_TRUTH_OBS, StudentCfg  # noqa: E402
+from train_student import AUX_TRUTH_OBS, StudentCfg  # noqa: E402
 
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
 
@@ -56,7 +56,7 @@ def main() -> None:
         for _ in range(a.steps):
             hidden = reset_hidden(hidden, starts)
             action, aux, hidden = student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, hidden)
-            target = obs[AUX_TRUTH_OBS[trained_on]][:, AUX_TARGET_SLICE].clone()
+            target = env.obs_field(obs[AUX_TRUTH_OBS[trained_on]], "obj_minus_palm")
             obs, _, done, info = env.step(action.clamp(-1.0, 1.0))
             est.append(aux[:, :3])
             truth.append(target)

@@ -48,7 +48,7 @@ from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_ev
 import scene  # noqa: E402
 from models import DepthProprioEncoder, StudentNetCfg, StudentPolicy  # noqa: E402
 from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this script's own folder)
-from train_student import AUX_TARGET_SLICE, StudentCfg, masked_square_error  # noqa: E402
+from train_student import StudentCfg, masked_square_error  # noqa: E402
 
 SEQ_LEN = StudentCfg.seq_len  # steps per TBPTT chunk, as the student trains
 
@@ -58,15 +58,14 @@ def record(env, teacher, steps: int) -> dict:
     obs = env.reset()
     starts = torch.ones(env.num_envs, dtype=torch.bool, device=obs["proprio"].device)
     rec = {k: [] for k in ("depth", "proprio", "target", "starts", "flying", "obj_pos", "waiting", "latency")}
-    obj_pos = slice(*env.obs_fields["obj_pos"][:2])
     for _ in range(steps):
         rec["depth"].append(obs["depth"].half())
         rec["proprio"].append(obs["proprio"])
-        rec["target"].append(obs["critic"][:, AUX_TARGET_SLICE].clone())
+        rec["target"].append(env.obs_field(obs["critic"], "obj_minus_palm"))
         rec["starts"].append(starts)
         # for --per-frame: where the object is now (robot base frame, noise-free; its planned start while waiting),
         # and how many steps old this observation's depth frame is
-        rec["obj_pos"].append(obs["critic"][:, obj_pos].clone())
+        rec["obj_pos"].append(env.obs_field(obs["critic"], "obj_pos"))
         rec["waiting"].append(env.waiting.clone())
         rec["latency"].append(env.obs_latency.clone())
         obs, _, done, info = env.step(teacher(obs, env, starts))

@@ -196,9 +196,9 @@ class TruthRecordingEnv:
         return obs
 
     def _record(self, obs):
-        self.truth.append(obs["critic"][:, ts.AUX_TARGET_SLICE].clone())
+        self.truth.append(self.env.obs_field(obs["critic"], "obj_minus_palm"))
         self.latency.append(self.env.obs_latency.clone())
-        self.obj_pos.append(obs["critic"][:, slice(*self.env.obs_fields["obj_pos"][:2])].clone())
+        self.obj_pos.append(self.env.obs_field(obs["critic"], "obj_pos"))
         self.waiting.append(self.env.waiting.clone())
 
     def step(self, actions):
@@ -211,8 +211,6 @@ def test_the_aux_truth_is_where_the_teacher_saw_the_object(depth_env_small):
     """By default the student's object-position loss learns the object minus the palm as the teacher observed it, as
     many steps back as the observation latency (when the depth frame beside it was taken), not where it is now."""
     env = TruthRecordingEnv(depth_env_small)
-    # the hand-counted slice the loss, the probe and the diagnosis read is the env's object-minus-palm field
-    assert ts.AUX_TARGET_SLICE == slice(*env.obs_fields["obj_minus_palm"][:2])
     cfg = small_cfg(horizon=24, seq_len=4, action_noise=False)
     assert cfg.aux_target == "observed"
     student = StudentPolicy(env.obs_dims, env.num_actions, TINY_STUDENT)
