@@ -448,6 +448,8 @@ class StudentNetCfg:
     # did from the images (docs/benchmarks.md, "The aux head's truth, as old as its frames"); this one can only be
     # right by reading the frame
     image_aux: bool = False
+    # units of the image head's one hidden layer (the activation above); 0: linear, as the head was first probed
+    image_aux_hidden: int = 0
     init_log_std: float = -1.0  # log sigma of the exploration noise used when acting stochastically
     # what a saved net that lacks a field used (dataclass_from_dict fills them in): students saved before 2026-12-18
     # read depth
@@ -542,7 +544,12 @@ class StudentPolicy(nn.Module):
         nn.init.zeros_(self.action_mean.bias)
         self.log_std = nn.Parameter(torch.full((self.num_actions,), float(cfg.init_log_std)))
         self.aux_head = nn.Linear(self.trunk.out_dim, cfg.aux_dim)
-        self.image_aux_head = nn.Linear(cfg.cnn_features, 3) if cfg.image_aux else None
+        self.image_aux_head = None
+        if cfg.image_aux and cfg.image_aux_hidden > 0:
+            self.image_aux_head = nn.Sequential(nn.Linear(cfg.cnn_features, cfg.image_aux_hidden),
+                                                _ACTIVATIONS[cfg.activation](), nn.Linear(cfg.image_aux_hidden, 3))
+        elif cfg.image_aux:
+            self.image_aux_head = nn.Linear(cfg.cnn_features, 3)
 
     def describe(self) -> dict:
         return {"obs_dims": {"depth": list(self.obs_dims["depth"]), "proprio": self.obs_dims["proprio"]},

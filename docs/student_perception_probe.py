@@ -261,6 +261,8 @@ def main() -> None:
     p.add_argument("--image-aux-coef", type=float, default=0.0,
                    help="the sequence probe adds this x the loss of an image head (StudentNetCfg.image_aux) on the "
                         "object's position when each frame was taken, as StudentCfg.image_aux_coef")
+    p.add_argument("--image-aux-hidden", type=int, default=0,
+                   help="units of the image head's hidden layer (StudentNetCfg.image_aux_hidden); 0: linear")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
@@ -288,7 +290,8 @@ def main() -> None:
         rec["target"] = observed_target(rec)
 
     fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder,
-                                    depth_input=a.depth_input, image_aux=a.image_aux_coef > 0)
+                                    depth_input=a.depth_input, image_aux=a.image_aux_coef > 0,
+                                    image_aux_hidden=a.image_aux_hidden)
     if a.per_frame:
         return per_frame_probe(rec, a, fresh_cfg, env_cfg, train_w, test_w)
     fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
@@ -330,7 +333,7 @@ def main() -> None:
            test_w)
     fresh_name = "fresh net, blind" if a.blind else f"fresh net ({fresh_cfg.encoder})"
     if a.image_aux_coef > 0:
-        fresh_name += f", image head x{a.image_aux_coef:g}"
+        fresh_name += f", image head x{a.image_aux_coef:g}" + (f" (MLP {a.image_aux_hidden})" if a.image_aux_hidden else "")
     aux, image = aux_estimates(fresh, rec, test_w, a.blind, image_aux=a.image_aux_coef > 0)
     report(f"{fresh_name}" + ("" if a.image_aux_coef > 0 else ", aux loss only"), aux, rec, test_w)
     if image is not None:  # the image head itself, on the frames it was trained on (position when taken)

@@ -270,11 +270,12 @@ def test_the_image_head_learns_where_each_frame_saw_the_thrown_object(depth_env_
     assert any(not torch.equal(before[k], v) for k, v in student.image_aux_head.named_parameters())
 
 
-def test_the_image_head_reads_the_frame_alone():
+@pytest.mark.parametrize("hidden", [0, 16])  # linear, and with a hidden layer (StudentNetCfg.image_aux_hidden)
+def test_the_image_head_reads_the_frame_alone(hidden):
     """The image head's estimate depends on the depth frame only: not on proprioception, memory or episode starts."""
     torch.manual_seed(0)
-    student = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS, dataclasses.replace(TINY_STUDENT,
-                                                                                              image_aux=True))
+    student = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS,
+                            dataclasses.replace(TINY_STUDENT, image_aux=True, image_aux_hidden=hidden))
     T, B = 5, 3
     depth, proprio = torch.rand(T, B, *DEPTH) * 3, torch.randn(T, B, PROPRIO)
     starts = torch.zeros(T, B, dtype=torch.bool)
