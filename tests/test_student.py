@@ -294,6 +294,9 @@ def test_the_image_head_reads_the_frame_alone(hidden):
         plain.sequence({"depth": depth, "proprio": proprio}, plain.initial_hidden(B), starts, image_aux=True)
     with pytest.raises(ValueError, match="image_aux_coef"):
         small_cfg(image_aux_coef=-1.0)
+    with pytest.raises(ValueError, match="image_aux_hidden"):
+        StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS,
+                      dataclasses.replace(TINY_STUDENT, image_aux=True, image_aux_hidden=-8))
 
 
 @pytest.mark.parametrize("encoder", ["conv", "spatial_softmax"])
