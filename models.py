@@ -546,7 +546,8 @@ class StudentPolicy(nn.Module):
         self.aux_head = nn.Linear(self.trunk.out_dim, cfg.aux_dim)
         self.image_aux_head = None
         if cfg.image_aux_hidden < 0:
-            raise ValueError(f"StudentNetCfg.image_aux_hidden is a layer width (0: linear head), got {cfg.image_aux_hidden}")
+            raise ValueError("StudentNetCfg.image_aux_hidden is a layer width (0: linear head), "
+                             f"got {cfg.image_aux_hidden}")
         # PyTorch's default init, not _mlp's orthogonal one: the CPU probe measured this head with the default
         if cfg.image_aux and cfg.image_aux_hidden > 0:
             self.image_aux_head = nn.Sequential(nn.Linear(cfg.cnn_features, cfg.image_aux_hidden),
