@@ -65,6 +65,9 @@ class CatchEnvCfg:
     object_mass_range: tuple[float, ...] = (0.8, 1.2)  # x the manifest mass (scaled with size^3), domain randomisation
     object_mass_max: float = 0.6  # kg, the LEAP hand's payload range; heavier draws are clipped
     object_friction_range: tuple[float, ...] = (0.5, 1.2)  # Coulomb mu of the object, domain randomisation
+    object_order: str = "random"  # "random": every toss draws its object from the unlocked set; "cycle": the n-th
+    #   toss begun (over all worlds) throws object n mod unlocked, every object equally often (evaluate.py's protocol:
+    #   12 worlds throw all 12 training objects at once, where random draws took 39 tosses to reach every one)
     # --- throws (paper: 0.5-9 m/s from 0.5-2.75 m away and 0.25-2 m high into the reach box, 0-150 deg, 0-40 deg/s spin)
     target_x: tuple[float, ...] = (0.1, 0.45)  # m forward, robot base frame (paper)
     target_y: tuple[float, ...] = (-0.4, 0.4)  # m sideways (paper)
@@ -209,6 +212,8 @@ class CatchEnvCfg:
         if self.collide_every * self.physics_dt * 9.0 > 0.05:  # the fastest throw must stay inside the speculative gap
             raise ValueError(f"CatchEnvCfg.collide_every x physics_dt = {self.collide_every * self.physics_dt} s lets a "
                              "9 m/s throw move more than the 5 cm speculative-contact gap between collision passes")
+        if self.object_order not in ("random", "cycle"):
+            raise ValueError(f"CatchEnvCfg.object_order must be 'random' or 'cycle', got {self.object_order!r}")
         if not 0.0 <= self.overhand_share <= 1.0:
             raise ValueError(f"CatchEnvCfg.overhand_share must be in [0, 1], got {self.overhand_share!r}")
         if self.overhand_pose not in ("palm_forward", "palm_down"):
@@ -402,6 +407,7 @@ class CatchEnv:
         self.toss_spin = z(N, 3)
         self.toss_target = z(N, 3)
         self.held_steps = z(N, dtype=torch.long)
+        self.tosses_planned = torch.zeros((), dtype=torch.long, device=dev)  # tosses begun, for object_order "cycle"
         # the episodes reset() begins all start together, so their short (failed) ones end first; counted, they
         # would pull the curricula's success EMAs down for a few updates after every start and resume (seen on the
         # GPU: 0.47 -> 0.18 and back within 10 updates), so the curricula leave this first generation out
@@ -814,14 +820,19 @@ class CatchEnv:
         # next toss: object (curriculum), scale, mode, latencies, throw
         if self.toss_list is None:
             (k_under, k_over), (s_under, s_over) = self.mode_objects_unlocked, self.mode_throw_stage
-            if k_under == k_over:
+            cycle = cfg.object_order == "cycle"
+            if k_under == k_over and not cycle:
                 obj = torch.randint(0, k_under, (N,), device=dev, generator=self.gen)
-            else:  # drawn after the mode, from that mode's unlocked objects
+            elif not cycle:  # drawn after the mode, from that mode's unlocked objects
                 obj_u = torch.rand(N, device=dev, generator=self.gen)
             scale_idx = torch.randint(0, self.num_scales, (N,), device=dev, generator=self.gen)
             mode = (torch.rand(N, device=dev, generator=self.gen) < cfg.overhand_share).float()
-            if k_under != k_over:
-                obj = (obj_u * torch.where(mode > 0.5, k_over, k_under)).long()
+            unlocked = torch.where(mode > 0.5, k_over, k_under)
+            if cycle:  # in launch order, over all worlds: the n-th toss begun throws object n mod unlocked
+                obj = (self.tosses_planned + torch.cumsum(worlds.long(), 0) - 1) % unlocked
+                self.tosses_planned = self.tosses_planned + worlds.long().sum()
+            elif k_under != k_over:
+                obj = (obj_u * unlocked).long()
             stage = s_under if s_under == s_over else torch.where(mode > 0.5, s_over, s_under)
             start, vel, spin, target = self._sample_tosses(N, stage)
         else:

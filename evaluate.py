@@ -11,9 +11,10 @@
 Every option: python evaluate.py --help.
 
 Protocol. `--num-envs` worlds (64) with every randomisation of training on (observation noise, latency, masses,
-friction, gains, gravity, start poses) and both curricula off at the full throw ranges, run until every object has
-at least `--episodes-per-object` finished tosses. Episodes are counted by launch: once the quota is met no newly
-thrown episode counts, and the run goes on until every counted one has ended, so short (failed) episodes are not
+friction, gains, gravity, start poses) and both curricula off at the full throw ranges, the objects thrown in turn
+(the n-th toss begun, over all worlds, throws object n mod the object count: CatchEnvCfg.object_order = "cycle").
+Episodes are counted by launch: the first `--episodes-per-object` tosses thrown of every object count, whatever
+their outcome, and the run goes on until every counted one has ended, so short (failed) episodes are not
 over-represented. Then the 25 fixed benchmark tosses (assets/benchmark_tosses.json, training objects, one per world,
 nominal physics, each world's first outcome), identical on every run. Actions are the policy's means; the recurrent
 state of a world is zeroed when its episode ends.
@@ -333,13 +334,15 @@ RECORD_FIELDS = {
 class EpisodeTracker:
     """Follows every world's current episode and writes one record per counted episode when it ends.
 
-    `counted[w]`: the episode now in world w counts (it was launched while `accepting` was True). Records are written
+    `counted[w]`: the episode now in world w counts: it was launched while `accepting` was True and, with a `quota`,
+    among the first `quota` tosses launched of its object (ranked in launch order on the device). Records are written
     into preallocated device buffers by index (finished worlds to their rows, the others to a spare last row), so
     no step needs a host sync; `sync()` (called every few steps) reads the record count and grows the buffers.
     """
 
-    def __init__(self, env, capacity: int = 1024):
+    def __init__(self, env, capacity: int = 1024, quota: int | None = None):
         self.env = env
+        self.quota = quota
         N, dev = env.num_envs, env.device
         self.N, self.dev = N, dev
         self.num_objects = len(env.object_names)
@@ -347,6 +350,7 @@ class EpisodeTracker:
         self.buf = {k: torch.zeros(capacity + 1, dtype=t, device=dev) for k, t in RECORD_FIELDS.items()}
         self.count = torch.zeros((), dtype=torch.long, device=dev)
         self.per_object = torch.zeros(self.num_objects, dtype=torch.long, device=dev)
+        self.launched_per_object = torch.zeros(self.num_objects, dtype=torch.long, device=dev)
         self.nonfinite_obs = torch.zeros((), dtype=torch.long, device=dev)
         self.nonfinite_actions = torch.zeros((), dtype=torch.long, device=dev)
         self.blowups = torch.zeros((), dtype=torch.long, device=dev)
@@ -364,10 +368,17 @@ class EpisodeTracker:
 
     # -- episode starts --
     def launched(self, worlds: torch.Tensor) -> None:
-        """Fresh tracking for worlds whose object was just thrown; they count while accepting."""
+        """Fresh tracking for worlds whose object was just thrown; they count while accepting (and within quota)."""
         s, env = self.state, self.env
         palm_pos = env.frames()[0]  # still the start pose: the throw has only just left
-        fresh = {"counted": self.accepting, "speed": env.toss_vel.norm(dim=-1), "fc_first": math.nan,
+        counted = self.accepting
+        if self.quota is not None and self.accepting:
+            obj = env.variant_object[env.variant].long()
+            thrown = torch.nn.functional.one_hot(obj, self.num_objects) * worlds.long().unsqueeze(-1)
+            rank = (self.launched_per_object + thrown.cumsum(0) - 1).gather(1, obj.unsqueeze(-1)).squeeze(-1)
+            counted = rank < self.quota
+            self.launched_per_object += thrown.sum(0)
+        fresh = {"counted": counted, "speed": env.toss_vel.norm(dim=-1), "fc_first": math.nan,
                  "fc_max": 0.0, "min_dist": math.inf, "reach": (env.toss_target - palm_pos).norm(dim=-1),
                  "flight": env._flight_time(env.toss_start, env.toss_vel, env.toss_target),
                  "impact_speed": math.nan, "palm_speed_at_touch": math.nan, "tips_palm_at_touch": math.nan,
@@ -472,9 +483,14 @@ class EpisodeTracker:
     # -- host side, every few steps --
     def sync(self, steps_ahead: int) -> tuple[int, np.ndarray, bool]:
         """(records so far, records per object, any counted episode still running); grows the buffers so that
-        `steps_ahead` more steps of all worlds finishing fit. The one host sync of the loop."""
-        stacked = torch.cat([self.count.view(1), self.per_object, self.state["counted"].any().long().view(1)]).tolist()
-        count, per_object, running = stacked[0], np.array(stacked[1:-1]), bool(stacked[-1])
+        `steps_ahead` more steps of all worlds finishing fit. The one host sync of the loop. With a quota, stops
+        accepting once every object has launched its quota."""
+        K = self.num_objects
+        stacked = torch.cat([self.count.view(1), self.per_object, self.launched_per_object,
+                             self.state["counted"].any().long().view(1)]).tolist()
+        count, per_object, running = stacked[0], np.array(stacked[1:1 + K]), bool(stacked[-1])
+        if self.quota is not None and min(stacked[1 + K:1 + 2 * K]) >= self.quota:
+            self.accepting = False
         need = count + self.N * steps_ahead
         if need > self.capacity:
             new_cap = max(need, 2 * self.capacity)
@@ -500,14 +516,14 @@ def run_episodes(policy, env, episodes_per_object: int | None = None, first_only
                  desc: str = "episodes") -> tuple[dict, dict]:
     """Reset env and step it under `policy` until the quota is met; returns (records, health).
 
-    episodes_per_object: stop accepting new episodes once every object has this many finished ones.
+    episodes_per_object: count the first this many tosses launched of every object (whatever their outcome).
     first_only: count only the episodes thrown at reset (each world's first outcome: the benchmark).
     Either way the loop runs on until every counted episode has ended (or max_steps, with a warning).
     """
     if (episodes_per_object is None) == (not first_only):
         raise ValueError("pass episodes_per_object or first_only=True")
     max_steps = max_steps or (env.max_episode_steps + 2 * env.cfg.refresh_every if first_only else 20000)
-    tracker = EpisodeTracker(env, capacity=max(1024, 4 * env.num_envs))
+    tracker = EpisodeTracker(env, capacity=max(1024, 4 * env.num_envs), quota=None if first_only else episodes_per_object)
     obs = env.reset()
     tracker.start()
     if first_only:
@@ -532,8 +548,6 @@ def run_episodes(policy, env, episodes_per_object: int | None = None, first_only
                 bar.n = min(done_so_far, total)
                 bar.set_postfix(steps=steps, episodes=count, refresh=False)
                 bar.refresh()
-            if not first_only and tracker.accepting and per_object.min() >= episodes_per_object:
-                tracker.accepting = False
             if not tracker.accepting and not running:
                 break
             if steps >= max_steps:
@@ -712,7 +726,7 @@ def write_markdown(res: dict, path: str) -> None:
              f"`{meta['command']}` · device: {meta['device_name']} · {meta['date']} · git {meta['git_commit'][:10]}",
              "",
              f"Checkpoint `{meta['checkpoint']}` ({meta['policy']}), seed {meta['seed']}, {meta['num_envs']} worlds, "
-             f"{res['episodes']} episodes ({meta['episodes_per_object']}+ per object), {meta['env_steps']} env steps, "
+             f"{res['episodes']} episodes ({meta['episodes_per_object']} per object), {meta['env_steps']} env steps, "
              f"{meta['wall_s']:.0f} s. Rates: Wilson 95% intervals in brackets."
              + ("" if meta.get("throw_stage", 1.0) >= 1.0 else
                 f" **Throws of curriculum stage {meta['throw_stage']:g}** (easier than the protocol's full ranges).")
@@ -1118,7 +1132,8 @@ def make_env_cfg(args: EvalArgs, split: str, toss_file: str | None = None, polic
     """The evaluation's CatchEnvCfg: the paper's randomisation, curricula off (full throw ranges, every object),
     plus what the policy's inputs need (the student's depth camera)."""
     from env import CatchEnvCfg
-    kw = dict(split=split, throw_curriculum=False, object_curriculum=False, seed=args.seed, toss_file=toss_file)
+    kw = dict(split=split, throw_curriculum=False, object_curriculum=False, seed=args.seed, toss_file=toss_file,
+              object_order="cycle")
     if args.throw_stage < 1.0 and toss_file is None:  # the curriculum's ranges at that stage, its gate out of reach
         kw.update(throw_curriculum=True, throw_stage_start=args.throw_stage, throw_success_threshold=2.0)
     if args.overhand_share is not None and toss_file is None:  # the benchmark tosses carry their own modes

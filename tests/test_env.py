@@ -407,11 +407,34 @@ def test_the_overhand_track_can_have_its_own_gate(catch_env, monkeypatch):
     assert env._advance(0, 64, 0.3)[0] == 0.0  # underhand keeps the 0.5 throw gate
 
 
+def test_cycled_objects_are_thrown_in_turn_over_all_worlds(catch_env, monkeypatch):
+    """CatchEnvCfg.object_order = "cycle" (the evaluation protocol's): the n-th toss begun, whichever world begins
+    it, throws object n mod the unlocked count, so every object is thrown equally often; "random" draws them."""
+    env = catch_env
+    N, num_objects = env.num_envs, len(env.objects)
+    monkeypatch.setattr(env, "mode_objects_unlocked", [num_objects, num_objects])
+    gen = torch.Generator().manual_seed(0)
+    try:
+        for order in ("cycle", "random"):
+            monkeypatch.setattr(env.cfg, "object_order", order)
+            begun = []
+            for _ in range(12):  # a few worlds at a time, as episodes end
+                worlds = torch.rand(N, generator=gen) < 0.4
+                env._begin_wait(worlds)
+                begun.append(env.variant_request[worlds].long() // env.num_scales)
+            begun = torch.cat(begun)
+            in_turn = (begun == (begun[0] + torch.arange(len(begun))) % num_objects).all()
+            assert len(begun) > 20 and bool(in_turn) == (order == "cycle"), (order, begun.tolist())
+    finally:
+        env._begin_wait(torch.ones(N, dtype=torch.bool))
+        env._refresh(force=True)
+
+
 @pytest.mark.parametrize("field,value", [("speed", (9.0, 0.5)), ("physics_dt", 0.0), ("overhand_share", 1.5),
                                          ("overhand_pose", "palm_up"), ("arm_action", "ee"), ("split", "test"),
                                          ("obs_latency_steps", (-1, 3)), ("substeps", 0),
                                          ("approach_radius", 0.0), ("palm_faces_approach_scale", math.nan),
-                                         ("overhand_success_threshold", 1.5)])
+                                         ("overhand_success_threshold", 1.5), ("object_order", "sorted")])
 def test_bad_cfg_raises_one_clear_error(field, value):
     from env import CatchEnv, CatchEnvCfg
 

@@ -39,7 +39,7 @@ def ev_env(manifest):
     from env import CatchEnv, CatchEnvCfg
 
     cfg = CatchEnvCfg(manifest=manifest, object_scales=SCALES, seed=3, throw_curriculum=False,
-                      object_curriculum=False)
+                      object_curriculum=False, object_order="cycle")  # as evaluate.make_env_cfg builds it
     return CatchEnv(NUM_WORLDS, "cpu", cfg)
 
 
@@ -189,7 +189,9 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
     n = res["episodes"]
     assert res["success_rate"] == 0.0 and res["successes"] == 0
     assert res["success_ci95"][0] == 0.0 and 0 < res["success_ci95"][1] < 0.3
-    assert all(e["episodes"] >= k for e in res["per_object"].values())
+    per_object = [e["episodes"] for e in res["per_object"].values()]
+    # counted by launch: the first k tosses thrown of every object, no more
+    assert per_object == [k] * len(per_object), per_object
     for table in ("per_object", "per_speed", "per_scale", "per_mode"):
         assert sum(e["episodes"] for e in res[table].values()) == n, table
         assert sum(e["successes"] for e in res[table].values()) == 0, table
