@@ -22,8 +22,8 @@ STAGES_OFF = dict(UPDATE_BENCH="0", CAPTURE_BENCH="0", PLAIN_BENCH="0", SOLVER_B
 
 def run_session(tmp_path, **settings) -> tuple:
     """docs/gpu_session.sh with STAGES_OFF, a 12-world, 1-episode evaluation and `settings`; returns (job folder,
-    private copy, log text) once it has exited 0. (12 worlds, not 4: every object reaches its one episode in 39
-    episodes instead of 74, 92 s instead of 163 s on 2 CPU cores.)"""
+    private copy, log text) once it has exited 0. (12 worlds: the evaluation throws the 12 objects in turn, so all 12
+    counted episodes start at once; 40 s on 2 CPU cores.)"""
     job, copy = tmp_path / "job", tmp_path / "repo"
     env = dict(os.environ, JOB=str(job), COPY_TO=str(copy), EVAL_ENVS="12", EVAL_EPISODES="1", **STAGES_OFF,
                **settings)
