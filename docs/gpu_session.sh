@@ -52,6 +52,7 @@ PROBE_WORLDS=${PROBE_WORLDS:-512}
 PROBE_STEPS=${PROBE_STEPS:-900}
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
+EVAL_EXTRA=${EVAL_EXTRA:-}  # more evaluate.py flags for every evaluation, e.g. "--bench-tosses none" (no 25 fixed tosses)
 CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
 SOLVER_BENCH=${SOLVER_BENCH:-1}  # 0: skip stage 7
 SOLVER_SETS=${SOLVER_SETS:-"--kernel-profile 10
@@ -122,7 +123,8 @@ pack_cache_after_first_update() {  # in the background: once the teacher's CSV g
 protocol_eval() {  # protocol_eval SECONDS FLAGS...: evaluate.py at the protocol's size (EVAL_ENVS worlds, EVAL_EPISODES
     # episodes per object), logged through run
     local limit=$1; shift
-    run timeout "$limit" python3 evaluate.py --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" "$@"
+    # shellcheck disable=SC2086  # EVAL_EXTRA: several flags, split on spaces
+    run timeout "$limit" python3 evaluate.py --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" "$@" $EVAL_EXTRA
 }
 faster() {  # faster FILE KEY: 1 when the last JSON line of FILE beats the one before it on KEY by more than 5%
     python3 - "$@" <<'EOF'

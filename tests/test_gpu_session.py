@@ -46,8 +46,10 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     committed = os.path.join(ROOT, "checkpoints/teacher.pt")
     first = load_checkpoint(committed, "cpu", ("update",))["update"]
     committed_bytes = open(committed, "rb").read()
+    # both evaluations without the 25 benchmark tosses (26 s each on 2 cores): the student's dry run keeps them
     job, copy, log = run_session(tmp_path, TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8", PRE_EVAL="1",
-                                 TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}")
+                                 TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}",
+                                 EVAL_EXTRA="--bench-tosses none")
 
     # the run continued the committed teacher's counters and log, and was slimmed into the private copy
     updates = logged_updates(copy / "runs/teacher/progress.csv")
@@ -59,6 +61,7 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     assert packed < evaluation
     assert (job / "warp_cache.part.00").stat().st_size > 0
     assert "Success:" in (copy / "results/teacher_train/results.md").read_text()
+    assert "benchmark" not in json.load(open(copy / "results/teacher_train/results.json"))  # EVAL_EXTRA reached it
     # the committed teacher was evaluated before any training, and its report is in the packed results from then on
     pre, training = log.index("before training: the committed teacher on the protocol"), log.index("teacher training")
     assert pre < training
@@ -104,4 +107,5 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     assert student["env"]["throw_stage"] == teacher_env["throw_stage"]
     assert student["env"]["objects_unlocked"] == teacher_env["objects_unlocked"]
     assert "Success:" in (copy / "results/student_train/results.md").read_text()
+    assert len(json.load(open(copy / "results/student_train/results.json"))["benchmark"]["tosses"]) == 25
     assert open(committed, "rb").read() == committed_bytes
