@@ -67,7 +67,7 @@ class CatchEnvCfg:
     object_friction_range: tuple[float, ...] = (0.5, 1.2)  # Coulomb mu of the object, domain randomisation
     object_order: str = "random"  # "random": every toss draws its object from the unlocked set; "cycle": the n-th
     #   toss begun (over all worlds) throws object n mod unlocked, every object equally often (evaluate.py's protocol:
-    #   12 worlds throw all 12 training objects at once, where random draws took 39 tosses to reach every one)
+    #   the first 12 tosses are the 12 training objects, so 12 worlds throw every one at once)
     # --- throws (paper: 0.5-9 m/s from 0.5-2.75 m away and 0.25-2 m high into the reach box, 0-150 deg, 0-40 deg/s spin)
     target_x: tuple[float, ...] = (0.1, 0.45)  # m forward, robot base frame (paper)
     target_y: tuple[float, ...] = (-0.4, 0.4)  # m sideways (paper)
