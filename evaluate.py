@@ -81,7 +81,7 @@ class EvalArgs:
     manifest: str | None = None  # object manifest; None -> the project's (assets/objects/manifest.json)
     out: str | None = None  # output folder; None -> results/train or results/novel
     seed: int = 0  # seeds python, numpy, torch and CatchEnvCfg.seed before the env is built
-    episodes_per_object: int = 50  # finished tosses every object must reach
+    episodes_per_object: int = 50  # tosses counted per object: its first this many launched, each followed to its end
     throw_stage: float = 1.0  # throw curriculum stage of the throws, 0-1: 1 = the paper's full ranges (the protocol);
     #                           lower: that stage's easier throws, what a run trains on there (a diagnosis)
     overhand_share: float | None = None  # share of overhand throws in the randomised evaluation; None -> the
