@@ -182,8 +182,8 @@ if [ "$ARM_AB_MIN" != 0 ]; then
             --env.arm-action "$arm"
         cp "runs/teacher_$arm/progress.csv" "$JOB/progress_$arm.csv" 2>/dev/null
         cp "runs/teacher_$arm/checkpoint.pt" "$JOB/checkpoint_$arm.pt" 2>/dev/null
-        run timeout 240 python3 evaluate.py --checkpoint "runs/teacher_$arm/checkpoint.pt" --out "results/teacher_$arm" \
-            --num-envs "$EVAL_ENVS" --episodes-per-object "${AB_EVAL_EPISODES:-20}"
+        EVAL_EPISODES=${AB_EVAL_EPISODES:-20} protocol_eval 240 --checkpoint "runs/teacher_$arm/checkpoint.pt" \
+            --out "results/teacher_$arm"
     done
 fi
 
