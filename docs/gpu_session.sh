@@ -42,7 +42,7 @@ STUDENT_WORLDS_GIVEN=${STUDENT_WORLDS:+1}  # a resumed student keeps its saved w
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 STUDENT_EXTRA=${STUDENT_EXTRA:-}  # more train_student.py flags, e.g. "--epochs 2 --num-minibatches 8" (a resume too)
 STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: docs/benchmarks.md, "What the student sees")
-PROBE_MIN=${PROBE_MIN:-0}  # >0: before the student, docs/student_perception_probe.py for each of PROBE_ENCODERS, this
+PROBE_MIN=${PROBE_MIN:-0}  # >0: before the student, docs/student_perception_probe.py --probes PROBE_ENCODERS, this
 #                           many training minutes each, on one recording (PROBE_WORLDS x PROBE_STEPS, the committed
 #                           student's camera): can 64x64 delayed depth carry the object's position? 0: skip
 # blind: the control, a conv net fed empty images; frame: a memoryless conv net locating the object in single frames;
@@ -223,20 +223,13 @@ if [ "$NOVEL_EVAL" = 1 ]; then
 fi
 fi  # TEACHER_MIN
 
-if [ "$PROBE_MIN" != 0 ]; then
-    for encoder in $PROBE_ENCODERS; do  # the first records (and saves) the worlds, the others load that recording
-        log "perception probe: $encoder, $PROBE_WORLDS worlds x $PROBE_STEPS steps, $PROBE_MIN min of training"
-        case "$encoder" in
-            blind) probe_net="--encoder conv --blind" ;;
-            frame) probe_net="--encoder conv --per-frame" ;;
-            frame_keypoints) probe_net="--encoder spatial_softmax --per-frame" ;;
-            *) probe_net="--encoder $encoder" ;;
-        esac
-        run timeout $(python3 -c "print(int($PROBE_MIN*60+300))") python3 docs/student_perception_probe.py \
-            --worlds "$PROBE_WORLDS" --held-out $((PROBE_WORLDS / 8)) --steps "$PROBE_STEPS" \
-            --train-minutes "$PROBE_MIN" --batch-chunks 256 $probe_net --recording "$JOB/probe_recording.pt"
-    done
-    rm -f "$JOB/probe_recording.pt"  # GBs: not for $OUT
+if [ "$PROBE_MIN" != 0 ]; then  # one process: the recording is made once and kept in memory for every probe
+    n_probes=$(echo $PROBE_ENCODERS | wc -w)
+    log "perception probe: $PROBE_ENCODERS, $PROBE_WORLDS worlds x $PROBE_STEPS steps, $PROBE_MIN min of training each"
+    # shellcheck disable=SC2086  # PROBE_ENCODERS: several names, split on spaces
+    run timeout $(python3 -c "print(int($n_probes*($PROBE_MIN*60+60)+300))") python3 docs/student_perception_probe.py \
+        --worlds "$PROBE_WORLDS" --held-out $((PROBE_WORLDS / 8)) --steps "$PROBE_STEPS" \
+        --train-minutes "$PROBE_MIN" --batch-chunks 256 --probes $PROBE_ENCODERS
 fi
 
 if [ "$STUDENT_MIN" != 0 ]; then

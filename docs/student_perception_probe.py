@@ -7,6 +7,7 @@ frames"):
     python docs/student_perception_probe.py [--student checkpoints/student.pt] [--teacher checkpoints/teacher.pt]
         [--worlds 32] [--steps 600] [--train-minutes 10] [--encoder conv|spatial_softmax] [--recording FILE.pt]
         [--blind] [--per-frame] [--depth-input nearness|depth] [--max-steps N]
+        [--probes conv blind frame frame_keypoints spatial_softmax]   # several in turn on one recording
 
 Records depth + proprio sequences of the worlds with the teacher acting (so the hand moves as in a catch), in the
 committed student's camera set-up (size, aim, range, noise, latency: its saved env config), with the truth the
@@ -36,6 +37,7 @@ import dataclasses
 import os
 import sys
 import time
+import traceback
 
 import torch
 import warp as wp
@@ -51,6 +53,14 @@ from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this scr
 from train_student import StudentCfg, masked_square_error  # noqa: E402
 
 SEQ_LEN = StudentCfg.seq_len  # steps per TBPTT chunk, as the student trains
+# --probes: the fresh nets docs/gpu_session.sh's probe stage trains in turn (its PROBE_ENCODERS), by name
+PROBES = {
+    "conv": dict(encoder="conv", blind=False, per_frame=False),  # the strided CNN on the sequence
+    "blind": dict(encoder="conv", blind=True, per_frame=False),  # the control: empty images
+    "frame": dict(encoder="conv", blind=False, per_frame=True),  # memoryless, single frames
+    "frame_keypoints": dict(encoder="spatial_softmax", blind=False, per_frame=True),
+    "spatial_softmax": dict(encoder="spatial_softmax", blind=False, per_frame=False),  # keypoints on the sequence
+}
 
 
 @torch.no_grad()
@@ -263,6 +273,9 @@ def main() -> None:
                         "object's position when each frame was taken, as StudentCfg.image_aux_coef")
     p.add_argument("--image-aux-hidden", type=int, default=0,
                    help="units of the image head's hidden layer (StudentNetCfg.image_aux_hidden); 0: linear")
+    p.add_argument("--probes", nargs="+", choices=PROBES, default=None,
+                   help="several probes in turn on the one recording, --train-minutes each, in place of --encoder, "
+                        "--blind and --per-frame: " + ", ".join(PROBES))
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args()
     seed_everything(a.seed)
@@ -282,6 +295,7 @@ def main() -> None:
         rec = record(env, teacher, a.steps)
         if a.recording:
             torch.save({k: v.cpu() for k, v in rec.items()}, a.recording)
+        del env, teacher  # the probes need only the recording
         how = "recorded"
     print(f"{a.steps} steps x {a.worlds} worlds {how} in {time.time() - t0:.0f} s; "
           f"{int(rec['flying'].sum())} world-steps in flight")
@@ -289,11 +303,37 @@ def main() -> None:
     if a.target == "observed":  # what the teacher observes: as old as the depth frame and the proprio beside it
         rec["target"] = observed_target(rec)
 
-    fresh_cfg = dataclasses.replace(student.student.cfg, encoder=a.encoder or student.student.cfg.encoder,
-                                    depth_input=a.depth_input, image_aux=a.image_aux_coef > 0,
-                                    image_aux_hidden=a.image_aux_hidden)
-    if a.per_frame:
-        return per_frame_probe(rec, a, fresh_cfg, env_cfg, train_w, test_w)
+    # one probe (the flags) or several in turn (--probes), each with a fresh net seeded alike, on the one recording
+    runs = [(name, argparse.Namespace(**{**vars(a), **PROBES[name]})) for name in a.probes] if a.probes else [(None, a)]
+    failed = []
+    for name, args in runs:
+        if name:
+            print(f"\n=== probe {name}: {args.encoder}{', blind' if args.blind else ''}"
+                  f"{', per frame' if args.per_frame else ''}, {args.train_minutes:g} min", flush=True)
+            seed_everything(a.seed)
+        fresh_cfg = dataclasses.replace(student.student.cfg, encoder=args.encoder or student.student.cfg.encoder,
+                                        depth_input=args.depth_input, image_aux=args.image_aux_coef > 0,
+                                        image_aux_hidden=args.image_aux_hidden)
+        try:
+            if args.per_frame:
+                per_frame_probe(rec, args, fresh_cfg, env_cfg, train_w, test_w)
+            else:
+                sequence_probe(rec, args, student, fresh_cfg, train_w, test_w)
+        except Exception:  # noqa: BLE001  (one probe's failure, an OOM say, must not cost the others' results)
+            if name is None:
+                raise
+            traceback.print_exc()
+            failed.append(name)
+            if torch.cuda.is_available():
+                torch.cuda.empty_cache()
+    if failed:
+        raise SystemExit(f"probes that failed: {' '.join(failed)} (tracebacks above)")
+
+
+def sequence_probe(rec: dict, a, student, fresh_cfg, train_w: slice, test_w: slice) -> None:
+    """A fresh StudentPolicy network trained on the aux loss alone (plus the image head's with --image-aux-coef) over
+    16-step chunks of the training worlds, scored on the held-out worlds by distance band next to the committed
+    student's aux head."""
     fresh = StudentPolicy(student.student.obs_dims, student.student.num_actions, fresh_cfg).to(a.device)
     fresh.proprio_normalizer.update(rec["proprio"][:, train_w].reshape(-1, rec["proprio"].shape[-1]))
     # chunks of SEQ_LEN steps of the training worlds, each started from zero state (as a fresh episode would be)

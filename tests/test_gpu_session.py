@@ -86,16 +86,15 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     job, copy, log = run_session(tmp_path, TEACHER_MIN="0", STUDENT_MIN="5", STUDENT_RESUME="checkpoints/student.pt",
                                  STUDENT_EXTRA=student_flags, PROBE_MIN="0.05", PROBE_WORLDS="8", PROBE_STEPS="40")
     assert "teacher training" not in log  # TEACHER_MIN=0: no teacher this session
-    # the perception probe ran first, once per PROBE_ENCODERS entry, the later ones on the first's recording, which is
-    # then deleted
-    assert log.index("perception probe: conv") < log.index("perception probe: blind") < \
-        log.index("perception probe: frame") < log.index("perception probe: frame_keypoints") < \
-        log.index("perception probe: spatial_softmax") < log.index("student distillation")
-    assert "8 worlds recorded" in log and log.count("8 worlds loaded from") == 4
+    # the perception probe ran first, in one process over one recording, each PROBE_ENCODERS entry in turn
+    assert log.index("perception probe: conv blind frame frame_keypoints spatial_softmax") < \
+        log.index("=== probe conv") < log.index("=== probe blind") < log.index("=== probe frame:") < \
+        log.index("=== probe frame_keypoints") < log.index("=== probe spatial_softmax") < \
+        log.index("student distillation")
+    assert log.count("8 worlds recorded") == 1 and "probes that failed" not in log
     assert "fresh net (conv)" in log and "fresh net (spatial_softmax)" in log
     assert "fresh net, blind, aux loss only" in log and "per-frame net (conv)" in log
     assert "per-frame net (spatial_softmax)" in log
-    assert not (job / "probe_recording.pt").exists()
 
     updates = logged_updates(copy / "runs/student/progress.csv")
     assert updates[-3:] == [first, first + 1, first + 2], updates[-5:]
