@@ -108,3 +108,34 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     assert "Success:" in (copy / "results/student_train/results.md").read_text()
     assert len(json.load(open(copy / "results/student_train/results.json"))["benchmark"]["tosses"]) == 25
     assert open(committed, "rb").read() == committed_bytes
+
+
+def test_a_probe_that_fails_is_reported_and_the_others_still_run(tmp_path, monkeypatch, capsys):
+    """The probe stage trains its five nets in one process (docs/student_perception_probe.py --probes): one that
+    fails (an OOM at GPU scale, say) is reported with its traceback and the exit is non-zero, but the probes after it
+    still train and report. On a small synthetic recording, so no scene is built."""
+    import torch
+    monkeypatch.syspath_prepend(os.path.join(ROOT, "docs"))
+    import student_perception_probe as probe
+
+    proprio_dim = probe.load_student(os.path.join(ROOT, "checkpoints/student.pt"), "cpu").student.obs_dims["proprio"]
+    steps, worlds, gen = 32, 4, torch.Generator().manual_seed(0)
+    rec = dict(depth=(3 * torch.rand(steps, worlds, 1, 64, 64, generator=gen)).half(),
+               proprio=torch.randn(steps, worlds, proprio_dim, generator=gen),
+               target=torch.randn(steps, worlds, 3, generator=gen), obj_pos=torch.randn(steps, worlds, 3, generator=gen),
+               starts=torch.zeros(steps, worlds, dtype=torch.bool), flying=torch.ones(steps, worlds, dtype=torch.bool),
+               waiting=torch.zeros(steps, worlds, dtype=torch.bool), latency=torch.full((steps, worlds), 2))
+    rec["starts"][0] = True
+    torch.save(rec, tmp_path / "rec.pt")
+
+    def out_of_memory(*args, **kwargs):
+        raise RuntimeError("CUDA out of memory (simulated)")
+    monkeypatch.setattr(probe, "per_frame_probe", out_of_memory)
+    monkeypatch.setattr("sys.argv", ["probe", "--worlds", str(worlds), "--held-out", "1", "--steps", str(steps),
+                                     "--max-steps", "2", "--batch-chunks", "4", "--recording", str(tmp_path / "rec.pt"),
+                                     "--device", "cpu", "--probes", "frame", "conv"])
+    with pytest.raises(SystemExit, match="probes that failed: frame "):
+        probe.main()
+    out, err = capsys.readouterr()
+    assert "CUDA out of memory (simulated)" in err
+    assert out.index("=== probe frame:") < out.index("=== probe conv") < out.index("fresh net (conv), aux loss only")
