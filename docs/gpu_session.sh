@@ -45,8 +45,7 @@ STUDENT_PX=${STUDENT_PX:-64}  # the student's square depth image (64 or 128: doc
 PROBE_MIN=${PROBE_MIN:-0}  # >0: before the student, docs/student_perception_probe.py --probes PROBE_ENCODERS, this
 #                           many training minutes each, on one recording (PROBE_WORLDS x PROBE_STEPS, the committed
 #                           student's camera): can 64x64 delayed depth carry the object's position? 0: skip
-# blind: the control, a conv net fed empty images; frame: a memoryless conv net locating the object in single frames;
-# frame_keypoints: the same with the keypoint encoder
+# (the names: the PROBES table in docs/student_perception_probe.py)
 PROBE_ENCODERS=${PROBE_ENCODERS:-"conv blind frame frame_keypoints spatial_softmax"}
 PROBE_WORLDS=${PROBE_WORLDS:-512}
 PROBE_STEPS=${PROBE_STEPS:-900}

@@ -345,7 +345,8 @@ def sequence_probe(rec: dict, a, student, fresh_cfg, train_w: slice, test_w: sli
     if a.image_aux_coef > 0:  # the image head's truth: where the object was when the frame was taken (in flight)
         if "obj_pos" not in rec:
             raise SystemExit(f"{a.recording} was recorded before --image-aux-coef existed (no obj_pos): record again")
-        rec["frame_pos"], _, rec["frame_valid"] = frame_labels(rec)
+        if "frame_pos" not in rec:  # the probes share one recording: label it once
+            rec["frame_pos"], _, rec["frame_valid"] = frame_labels(rec)
     data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts")
             + (("frame_pos", "frame_valid") if a.image_aux_coef > 0 else ())}
     n_chunks = data["depth"].shape[1]
