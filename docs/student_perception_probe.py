@@ -122,10 +122,13 @@ def observed_target(rec: dict) -> torch.Tensor:
 CAMERA_DIST_BANDS_M = (0.0, 1.0, 1.5, 2.0, 2.5, 4.0)  # the object's distance from the camera, for --per-frame
 
 
-def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor]:
+def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """For every recorded step, where the object was when its (delayed) depth frame was taken, and whether that is
     known: the frame is `latency` steps old, from this episode, and the object was in flight then. -> its position
-    (T, N, 3) m, robot base frame; its distance from the palm then (T, N) m; known (T, N) bool."""
+    (T, N, 3) m, robot base frame; its distance from the palm then (T, N) m; known (T, N) bool. Kept in `rec`, so that
+    the probes sharing one recording (--probes) label it once."""
+    if "frame_labels" in rec:
+        return rec["frame_labels"]
     T, N = rec["starts"].shape
     ep_step = torch.zeros(T, N, dtype=torch.long, device=rec["starts"].device)
     for t in range(1, T):
@@ -135,7 +138,8 @@ def frame_labels(rec: dict) -> tuple[torch.Tensor, torch.Tensor]:
     taken = taken.clamp_min(0)
     world = torch.arange(N, device=ep_step.device).expand(T, N)
     valid &= ~rec["waiting"][taken, world]
-    return rec["obj_pos"][taken, world], rec["target"][taken, world].norm(dim=-1), valid
+    rec["frame_labels"] = rec["obj_pos"][taken, world], rec["target"][taken, world].norm(dim=-1), valid
+    return rec["frame_labels"]
 
 
 def pixel_readout(depth: torch.Tensor, pos: torch.Tensor, env_cfg, tol_m: float = 0.1):
@@ -345,8 +349,7 @@ def sequence_probe(rec: dict, a, student, fresh_cfg, train_w: slice, test_w: sli
     if a.image_aux_coef > 0:  # the image head's truth: where the object was when the frame was taken (in flight)
         if "obj_pos" not in rec:
             raise SystemExit(f"{a.recording} was recorded before --image-aux-coef existed (no obj_pos): record again")
-        if "frame_pos" not in rec:  # the probes share one recording: label it once
-            rec["frame_pos"], _, rec["frame_valid"] = frame_labels(rec)
+        rec["frame_pos"], _, rec["frame_valid"] = frame_labels(rec)
     data = {k: chunk(rec[k]) for k in ("depth", "proprio", "target", "starts")
             + (("frame_pos", "frame_valid") if a.image_aux_coef > 0 else ())}
     n_chunks = data["depth"].shape[1]
