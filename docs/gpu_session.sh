@@ -9,7 +9,7 @@
 # fresh teachers, joint-space vs palm-space arm actions (ARM_AB_MIN); (3) teacher training (TEACHER_MIN=0: none);
 # (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) the kernel cache packed for
 # the next session; (7) physics-setting benchmark under the teacher; (8) random-action benchmark at 1024, 4096 and 8192 worlds, and the
-# eager refresh at the largest.
+# eager refresh and each PLAIN_SETS line at the largest.
 # On a lent machine that can be taken back mid-run (it happened twice in the fifth session, and everything not yet
 # fetched was lost): start this in the background (setsid nohup ... &), then poll every ~90 s with a command that
 # copies runs/teacher*/checkpoint.pt and progress.csv (checkpoints every 20 updates, ~60 s) and $JOB/log.txt out.
@@ -60,6 +60,9 @@ SOLVER_SETS=${SOLVER_SETS:-"--kernel-profile 10
 --solver-cone pyramidal"}  # stage 7's env.py flag sets, one per line (e.g. SOLVER_SETS=$'--collide-every 2' for one)
 UPDATE_BENCH=${UPDATE_BENCH:-1}  # 0: skip stage 1 and train with the segment RNN pass (measured faster, docs/benchmarks.md)
 PLAIN_BENCH=${PLAIN_BENCH:-1}  # 0: skip stage 8
+PLAIN_SETS=${PLAIN_SETS:-"--substeps 6 --physics-dt 0.0033333"}  # stage 8: more env.py flag sets, one per line, timed with
+#   random actions at the largest size after the default (6 substeps of 3.33 ms: the same 20 ms control step with 25%
+#   fewer solver steps; tests/test_robot.py and tests/test_env.py pass with it on the CPU, docs/benchmarks.md); "": none
 VIDEO=${VIDEO:-1}  # 0: no GIF of the teacher's catches
 NOVEL_EVAL=${NOVEL_EVAL:-1}  # 0: skip the teacher's evaluation on the novel objects
 PRE_EVAL=${PRE_EVAL:-0}  # 1: first of all, the committed checkpoints/teacher.pt on the protocol (results/teacher_pre):
@@ -269,8 +272,10 @@ if [ "$SOLVER_BENCH" = 1 ]; then
     done <<< "$SOLVER_SETS"
 fi
 if [ "$PLAIN_BENCH" = 1 ]; then
-    log "env benchmark with random actions (issue 3's three sizes on one card), then the largest with the eager refresh"
+    log "env benchmark with random actions (issue 3's three sizes on one card), then the largest with the eager refresh and each PLAIN_SETS line"
     env_bench 300 --worlds $PLAIN_WORLDS
     env_bench 200 --worlds "${PLAIN_WORLDS##* }" --no-capture-refresh
+    while IFS= read -r set; do [ -n "$set" ] && env_bench 200 --worlds "${PLAIN_WORLDS##* }" $set
+    done <<< "$PLAIN_SETS"
 fi
 log "done"
