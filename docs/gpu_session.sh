@@ -63,6 +63,7 @@ PLAIN_BENCH=${PLAIN_BENCH:-1}  # 0: skip stage 8
 PLAIN_SETS=${PLAIN_SETS:-"--substeps 6 --physics-dt 0.0033333"}  # stage 8: more env.py flag sets, one per line, timed with
 #   random actions at the largest size after the default (6 substeps of 3.33 ms: the same 20 ms control step with 25%
 #   fewer solver steps; tests/test_robot.py and tests/test_env.py pass with it on the CPU, docs/benchmarks.md); "": none
+# (PLAIN_EAGER=0 skips stage 8's eager-refresh run: PLAIN_WORLDS=8192 PLAIN_EAGER=0 is the default and PLAIN_SETS alone)
 VIDEO=${VIDEO:-1}  # 0: no GIF of the teacher's catches
 NOVEL_EVAL=${NOVEL_EVAL:-1}  # 0: skip the teacher's evaluation on the novel objects
 PRE_EVAL=${PRE_EVAL:-0}  # 1: first of all, the committed checkpoints/teacher.pt on the protocol (results/teacher_pre):
@@ -274,7 +275,7 @@ fi
 if [ "$PLAIN_BENCH" = 1 ]; then
     log "env benchmark with random actions (issue 3's three sizes on one card), then the largest with the eager refresh and each PLAIN_SETS line"
     env_bench 300 --worlds $PLAIN_WORLDS
-    env_bench 200 --worlds "${PLAIN_WORLDS##* }" --no-capture-refresh
+    [ "${PLAIN_EAGER:-1}" = 1 ] && env_bench 200 --worlds "${PLAIN_WORLDS##* }" --no-capture-refresh  # 0: skip it
     while IFS= read -r set; do [ -n "$set" ] && env_bench 200 --worlds "${PLAIN_WORLDS##* }" $set
     done <<< "$PLAIN_SETS"
 fi
