@@ -63,7 +63,8 @@ PLAIN_BENCH=${PLAIN_BENCH:-1}  # 0: skip stage 8
 PLAIN_SETS=${PLAIN_SETS:-"--substeps 6 --physics-dt 0.0033333"}  # stage 8: more env.py flag sets, one per line, timed with
 #   random actions at the largest size after the default (6 substeps of 3.33 ms: the same 20 ms control step with 25%
 #   fewer solver steps; tests/test_robot.py and tests/test_env.py pass with it on the CPU, docs/benchmarks.md); "": none
-# (PLAIN_EAGER=0 skips stage 8's eager-refresh run: PLAIN_WORLDS=8192 PLAIN_EAGER=0 is the default and PLAIN_SETS alone)
+PLAIN_EAGER=${PLAIN_EAGER:-1}  # 0: skip stage 8's eager-refresh run (PLAIN_WORLDS=8192 PLAIN_EAGER=0: the default and
+#                               PLAIN_SETS alone)
 VIDEO=${VIDEO:-1}  # 0: no GIF of the teacher's catches
 NOVEL_EVAL=${NOVEL_EVAL:-1}  # 0: skip the teacher's evaluation on the novel objects
 PRE_EVAL=${PRE_EVAL:-0}  # 1: first of all, the committed checkpoints/teacher.pt on the protocol (results/teacher_pre):
@@ -96,6 +97,10 @@ env_bench() {  # env_bench SECONDS FLAGS...: python env.py --bench, its JSON row
     local limit=$1; shift
     timeout "$limit" python3 env.py --bench --steps "$BENCH_STEPS" "$@" 2>>"$JOB/log.txt" | grep '^{' \
         | tee -a "$JOB/log.txt" >> "$JOB/env_bench.jsonl"
+}
+env_bench_each() {  # env_bench_each SECONDS SETS FLAGS...: one env_bench per non-empty line of SETS, FLAGS then that line
+    local limit=$1 sets=$2; shift 2
+    while IFS= read -r set; do [ -n "$set" ] && env_bench "$limit" "$@" $set; done <<< "$sets"
 }
 resume_from() {  # resume_from SRC RUN MORE COMMITTED LOG FILE...: into RUN, a run folder's FILEs or a checkpoint file
     # (the committed COMMITTED's log is LOG); prints the --max-minutes that gives MORE minutes beyond the time it used
@@ -269,14 +274,12 @@ if [ "$SOLVER_BENCH" = 1 ]; then
     # (10 solver / 8 line-search iterations: measured in the seventh session, +3%, docs/benchmarks.md)
     log "physics settings under the trained teacher: $(echo "$SOLVER_SETS" | paste -sd ';')"
     # the default also times every Warp kernel over 10 uncaptured steps afterwards (top_kernels: where physics goes)
-    while IFS= read -r set; do [ -n "$set" ] && env_bench 200 --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt $set
-    done <<< "$SOLVER_SETS"
+    env_bench_each 200 "$SOLVER_SETS" --worlds $BENCH_WORLDS --policy checkpoints/teacher.pt
 fi
 if [ "$PLAIN_BENCH" = 1 ]; then
     log "env benchmark with random actions (issue 3's three sizes on one card), then the largest with the eager refresh and each PLAIN_SETS line"
     env_bench 300 --worlds $PLAIN_WORLDS
-    [ "${PLAIN_EAGER:-1}" = 1 ] && env_bench 200 --worlds "${PLAIN_WORLDS##* }" --no-capture-refresh  # 0: skip it
-    while IFS= read -r set; do [ -n "$set" ] && env_bench 200 --worlds "${PLAIN_WORLDS##* }" $set
-    done <<< "$PLAIN_SETS"
+    [ "$PLAIN_EAGER" = 1 ] && env_bench 200 --worlds "${PLAIN_WORLDS##* }" --no-capture-refresh
+    env_bench_each 200 "$PLAIN_SETS" --worlds "${PLAIN_WORLDS##* }"
 fi
 log "done"
