@@ -102,8 +102,11 @@ class CatchEnvCfg:
     # stage 0.4; overhand catches on the protocol 2.1% -> 11.5% (docs/benchmarks.md, tenth session)
     overhand_success_threshold: float | None = 0.2
     # --- timing (paper: ~190 ms latency)
-    physics_dt: float = 0.0025  # s; 9 m/s x 2.5 ms = 22 mm per step, under a phalanx's 22 mm (tests/test_env.py)
-    substeps: int = 8  # physics steps per control step: 20 ms control period, 50 Hz policy
+    # s; a 9 m/s throw moves 30 mm a step, more than a phalanx (22 mm): collision before every step with speculative
+    # contacts stops it all the same (tests/test_robot.py). 8 x 2.5 ms until the thirty-fourth session; 6 x 3.33 ms
+    # runs 20% more env-steps/s with random actions on an H100 (docs/benchmarks.md, "Fewer substeps")
+    physics_dt: float = 0.02 / 6
+    substeps: int = 6  # physics steps per control step: 20 ms control period, 50 Hz policy
     episode_s: float = 2.6  # s from launch to the end: the longest flights (~1.3 s) plus the hold
     hold_s: float = 0.5  # s the object must stay in the hand at the end for a success
     refresh_every: int = 8  # control steps between object refreshes (see module docstring)
@@ -159,7 +162,8 @@ class CatchEnvCfg:
     solver_iterations: int = 20
     ls_iterations: int = 15
     # collision detection every this many substeps (1: before each); speculative contacts widen the gap to match,
-    # up to scene.Physics's 5 cm cap (9 m/s x 2 x 2.5 ms = 4.5 cm). A throughput lever, not yet measured on the GPU
+    # up to scene.Physics's 5 cm cap: 2 needs a step of 2.7 ms or less (9 m/s x 2 x 2.5 ms = 4.5 cm; at the default
+    # 3.33 ms, 6 cm: refused)
     collide_every: int = 1
     # friction cone of the MuJoCo solver; "pyramidal" is a throughput lever to measure (more rows, simpler Hessian)
     solver_cone: str = "elliptic"
@@ -1171,8 +1175,10 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     if policy_path:
         from evaluate import load_teacher  # lazy: evaluate imports this module
         policy = load_teacher(policy_path, device)
-        # the start poses and action space it was trained with (a palm-down teacher acts palm-down)
-        cfg = dataclasses.replace(cfg or CatchEnvCfg(), **policy.env_overrides())
+        # the start poses and action space it was trained with (a palm-down teacher acts palm-down); the physics step
+        # is the bench's own (its flags say what is timed), not the one the teacher learned at
+        trained = {k: v for k, v in policy.env_overrides().items() if k not in ("physics_dt", "substeps", "collide_every")}
+        cfg = dataclasses.replace(cfg or CatchEnvCfg(), **trained)
     t0 = time.perf_counter()
     env = CatchEnv(num_envs, device, cfg)
     obs = env.reset()

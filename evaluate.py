@@ -153,9 +153,10 @@ def speed_bin(speed: np.ndarray) -> np.ndarray:
 # Policies: callables policy(obs, env, starts) -> actions (N, A) in [-1, 1]; starts[w]: obs[w] opens a new episode
 
 
-# CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses and what its actions mean
+# CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses, what its actions mean, and its
+# physics step (the committed checkpoints learned at 8 x 2.5 ms, the default before the thirty-fourth session)
 TRAINED_ENV_FIELDS = ("overhand_pose", "arm_action", "arm_action_scale", "palm_speed", "palm_rate", "ik_damping",
-                      "ik_rotation_weight")
+                      "ik_rotation_weight", "physics_dt", "substeps", "collide_every")
 
 
 class RecurrentPolicy:
@@ -169,7 +170,8 @@ class RecurrentPolicy:
         self.trained_env = trained_env or {}  # the CatchEnvCfg the checkpoint's run used ({}: unknown)
 
     def env_overrides(self) -> dict:
-        """The CatchEnvCfg fields that are part of what was learned: the start poses, the action's meaning."""
+        """The CatchEnvCfg fields that are part of what was learned: the start poses, the action's meaning, the physics
+        step."""
         return {k: self.trained_env[k] for k in TRAINED_ENV_FIELDS if k in self.trained_env}
 
     def check_env(self, env) -> None:

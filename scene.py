@@ -99,8 +99,9 @@ HAND_CLOSED = (1.3, 0.0, 1.1, 0.9) * 3 + (1.6, 1.2, 1.0, 0.8)
 RIGID_GAP = 0.01  # m
 ROBOT_GROUP, OBJECT_GROUP = -1, 1
 ROBOT_MU = 1.0  # LEAP fingertips are rubber-padded
-# MuJoCo contact softness (timeconst s, damping ratio): 2x the 2.5 ms physics step, the stiffest
-# MuJoCo advises; its default 0.02 s lets a 5 m/s ball sink ~2 cm into the palm before it stops
+# MuJoCo contact softness (timeconst s, damping ratio): 2x a 2.5 ms physics step, the stiffest
+# MuJoCo advises (at the default 3.33 ms its refsafe raises it to 2 x dt, 6.7 ms); its default
+# 0.02 s lets a 5 m/s ball sink ~2 cm into the palm before it stops
 CONTACT_SOLREF = (0.005, 1.0)
 OBJECT_MU = 0.8
 
@@ -288,7 +289,7 @@ class Physics:
     """Steps a `Scene`: MuJoCo-Warp solver fed by Newton's collision pipeline, one contact sensor.
 
     One `step()` advances one control period: `substeps` solver steps of `dt`, with collision
-    detection before each of them (thrown objects move up to 9 m/s, 2 cm per 2 ms step, so contacts
+    detection before each of them (thrown objects move up to 9 m/s, 3 cm per 3.33 ms step, so contacts
     found once per control period would be stale by a finger's width). On CUDA the whole control
     step, the contact sensor included, is one captured CUDA graph; on CPU it runs eagerly unless
     `graph=True`.
@@ -302,8 +303,8 @@ class Physics:
         self,
         scene: Scene,
         *,
-        dt: float = 0.0025,
-        substeps: int = 8,
+        dt: float = 0.02 / 6,
+        substeps: int = 6,
         iterations: int = 20,
         ls_iterations: int = 15,
         njmax: int = 160,

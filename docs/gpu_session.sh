@@ -55,14 +55,14 @@ EVAL_EXTRA=${EVAL_EXTRA:-}  # more evaluate.py flags for every evaluation, e.g. 
 CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
 SOLVER_BENCH=${SOLVER_BENCH:-1}  # 0: skip stage 7
 SOLVER_SETS=${SOLVER_SETS:-"--kernel-profile 10
---collide-every 2
---substeps 6 --physics-dt 0.0033333
---solver-cone pyramidal"}  # stage 7's env.py flag sets, one per line (e.g. SOLVER_SETS=$'--collide-every 2' for one)
+--collide-every 2 --substeps 8 --physics-dt 0.0025
+--substeps 8 --physics-dt 0.0025
+--solver-cone pyramidal"}  # stage 7's env.py flag sets, one per line (e.g. SOLVER_SETS=$'--solver-cone pyramidal' for one)
 UPDATE_BENCH=${UPDATE_BENCH:-1}  # 0: skip stage 1 and train with the segment RNN pass (measured faster, docs/benchmarks.md)
 PLAIN_BENCH=${PLAIN_BENCH:-1}  # 0: skip stage 8
-PLAIN_SETS=${PLAIN_SETS:-"--substeps 6 --physics-dt 0.0033333"}  # stage 8: more env.py flag sets, one per line, timed with
-#   random actions at the largest size after the default (6 substeps of 3.33 ms: the same 20 ms control step with 25%
-#   fewer solver steps; tests/test_robot.py and tests/test_env.py pass with it on the CPU, docs/benchmarks.md); "": none
+PLAIN_SETS=${PLAIN_SETS:-"--substeps 8 --physics-dt 0.0025"}  # stage 8: more env.py flag sets, one per line, timed with
+#   random actions at the largest size after the default (8 substeps of 2.5 ms: the default before the thirty-fourth
+#   session, the same 20 ms control step with 33% more solver steps than today's 6 of 3.33 ms); "": none
 PLAIN_EAGER=${PLAIN_EAGER:-1}  # 0: skip stage 8's eager-refresh run (PLAIN_WORLDS=8192 PLAIN_EAGER=0: the default and
 #                               PLAIN_SETS alone)
 VIDEO=${VIDEO:-1}  # 0: no GIF of the teacher's catches

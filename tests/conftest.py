@@ -44,8 +44,9 @@ def robot_physics():
 
 @pytest.fixture(scope="session")
 def robot_physics_collide2():
-    """The same two worlds with collision detection every second substep (CatchEnvCfg.collide_every = 2)."""
+    """The same two worlds with collision detection every second substep (CatchEnvCfg.collide_every = 2), at the 2.5 ms
+    step it needs (at the default 3.33 ms a 9 m/s throw would outrun the 5 cm speculative gap between passes)."""
     import scene
 
     sc = scene.build_scene(2, primitive_objects(), (1.0,), device="cpu")
-    return scene.Physics(sc, graph=True, collide_every=2)
+    return scene.Physics(sc, graph=True, collide_every=2, dt=0.0025, substeps=8)

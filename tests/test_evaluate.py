@@ -292,7 +292,7 @@ def test_checkpoint_loading_and_clear_errors(env, tmp_path, capsys, monkeypatch)
         assert expect in err and "\n" not in err, err
 
 
-def test_a_teacher_is_evaluated_in_the_start_pose_and_action_space_it_was_trained_in(env, tmp_path):
+def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_it_was_trained_in(env, tmp_path):
     agent = ActorCritic(env.obs_dims, env.num_actions, TINY_MODEL)
     from train_teacher import CHECKPOINT_FORMAT
     args = ev.EvalArgs()
@@ -308,6 +308,13 @@ def test_a_teacher_is_evaluated_in_the_start_pose_and_action_space_it_was_traine
                                         "config": {"env": {"arm_action": "palm", "palm_speed": 0.8}}})
     cfg = ev.make_env_cfg(args, "train", policy=ev.load_teacher(str(tmp_path / "t.pt"), "cpu"))
     assert (cfg.arm_action, cfg.palm_speed) == ("palm", 0.8)  # its actions mean what they meant in training
+    from env import CatchEnvCfg
+    today = (CatchEnvCfg.physics_dt, CatchEnvCfg.substeps)
+    assert (cfg.physics_dt, cfg.substeps) == today  # it saved no physics step: today's
+    # the committed teacher learned at 8 x 2.5 ms, before 6 x 3.33 ms became the default: it is evaluated as it learned
+    committed = ev.load_teacher(str(Path(__file__).resolve().parents[1] / "checkpoints/teacher.pt"), "cpu")
+    cfg = ev.make_env_cfg(args, "train", policy=committed)
+    assert (cfg.physics_dt, cfg.substeps) == (0.0025, 8) != today
     assert ev.make_env_cfg(args, "train", policy=ev.StillPolicy()).overhand_pose == "palm_forward"  # the default
 
 

@@ -75,8 +75,8 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
 @pytest.mark.skipif(shutil.which("xz") is None, reason="the script packs its results with xz")
 def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     """The student-only session (TEACHER_MIN=0, STUDENT_RESUME): the perception probe (both encoders, the blind
-    control, the per-frame nets), then the committed student, distilled from an older teacher, continues its counters
-    and log under the committed teacher's curricula, and is evaluated."""
+    control, the per-frame nets), then the committed student (one saved with an older teacher would too) continues
+    its counters and log under the committed teacher's curricula, and is evaluated."""
     from models import load_checkpoint
 
     committed = os.path.join(ROOT, "checkpoints/student.pt")

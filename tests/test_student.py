@@ -81,13 +81,19 @@ def test_the_depth_encoder_can_learn_where_an_object_is_in_the_image(encoder):
     assert rms < 0.15 * where.std()
 
 
-def test_a_student_saved_before_nearness_still_reads_depth():
-    """checkpoints/student.pt was trained on depth (empty = 1) before nearness became the default: it must load reading
-    depth, and act on a depth image as a net built to read depth does, or it would see every image inverted."""
+def test_a_student_saved_before_nearness_still_reads_depth(tmp_path):
+    """Students saved before nearness became the default (their net config has no depth_input; the committed one up to
+    the thirty-fourth session was one) were trained on depth (empty = 1): such a checkpoint must load reading depth, and
+    act on a depth image as a net built to read depth does, or it would see every image inverted."""
     from evaluate import load_student
+    from train_student import CHECKPOINT_FORMAT
 
-    committed = load_student(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                          "checkpoints/student.pt"), "cpu").student
+    old = StudentPolicy({"depth": DEPTH, "proprio": PROPRIO}, ACTIONS,
+                        StudentNetCfg(cnn_channels=(4, 8), cnn_features=16, rnn_hidden=16, mlp_hidden=(16,)))
+    described = old.describe()
+    described["cfg"] = {k: v for k, v in described["cfg"].items() if k != "depth_input"}  # as saved before the field
+    save_checkpoint(tmp_path / "old.pt", {"format": CHECKPOINT_FORMAT, "student": old.state_dict(), "model": described})
+    committed = load_student(str(tmp_path / "old.pt"), "cpu").student
     assert committed.cfg.depth_input == "depth" and StudentNetCfg().depth_input == "nearness"
     as_nearness = StudentPolicy(committed.obs_dims, committed.num_actions,
                                 dataclasses.replace(committed.cfg, depth_input="nearness"))
