@@ -9,6 +9,11 @@ critic's, noise-free and undelayed, for students saved before 2026-12-18; else a
 RMS error per axis, for each throw mode and for bands of the true object-palm distance, next to the spread of the
 truth itself (the RMS error of always guessing the band's mean: an estimate no better than that has learned nothing).
 Steps in the wait before a throw are left out.
+
+--visibility also splits each band by whether the object is in the frame the student was given at that step (its
+depth frame is as old as its other observations): the object's pixels in the true depth of that frame, counted as in
+docs/depth_visibility.py (against a second render with the object moved 50 m up), seen = at least 1. Two more renders
+a step: about twice the run time.
 """
 import argparse
 import os
@@ -41,6 +46,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=260)  # ~2 episodes of 2.6 s at 20 ms, with the waits
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--visibility", action="store_true", help="split each band by whether the object is in the frame")
     a = p.parse_args()
     seed_everything(a.seed)
     policy = load_student(a.checkpoint, a.device)
@@ -48,7 +54,20 @@ def main() -> None:
     student = policy.student
     env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
     policy.check_env(env)
+    obj_body = env.scene.body["object"]
+
+    def object_pixels() -> torch.Tensor:
+        """(N,) the object's pixels in the true depth of the state just rendered into the observations."""
+        depth = env.render_depth().clone()
+        pose = env.body_q[:, obj_body].clone()
+        env.body_q[:, obj_body, 2] += 50.0
+        without_object = env.render_depth()
+        env.body_q[:, obj_body] = pose  # the state the physics continues from is untouched
+        return ((depth - without_object).abs() > 0.02).flatten(1).sum(-1)
+
     obs = env.reset()
+    pixels_at = [object_pixels()] if a.visibility else []  # index k: the frame rendered by reset (0) or step k
+    seen = []  # per step: the object has a pixel in the frame the student was given
     hidden = student.initial_hidden(a.worlds, a.device)
     starts = torch.ones(a.worlds, dtype=torch.bool, device=a.device)
     est, truth, mode, flying = [], [], [], []
@@ -57,13 +76,19 @@ def main() -> None:
             hidden = reset_hidden(hidden, starts)
             action, aux, hidden = student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, hidden)
             target = env.obs_field(obs[AUX_TRUTH_OBS[trained_on]], "obj_minus_palm")
+            if a.visibility:  # obs came from index i = len(pixels_at) - 1; its frame was rendered at i - latency
+                frame = (len(pixels_at) - 1 - env.obs_latency).clamp_min(0)  # before 0: reset's frame (history fill)
+                seen.append(torch.stack(pixels_at)[frame, torch.arange(a.worlds, device=frame.device)] > 0)
             obs, _, done, info = env.step(action.clamp(-1.0, 1.0))
+            if a.visibility:
+                pixels_at.append(object_pixels())
             est.append(aux[:, :3])
             truth.append(target)
             mode.append(info["mode"].long())
             flying.append(~info["waiting"])  # this step's action acted on a throw in flight or in the hand
             starts = done.clone()
     est, truth = torch.cat(est), torch.cat(truth)
+    seen = torch.cat(seen) if a.visibility else None
     mode, flying = torch.cat(mode), torch.cat(flying)
     dist = truth.norm(dim=-1)
     print(f"{a.checkpoint}: {int(flying.sum())} world-steps in flight ({a.worlds} worlds x {a.steps} steps); "
@@ -84,6 +109,9 @@ def main() -> None:
         row(name, flying & (mode == m))
         for band, in_band in distance_bands(dist, flying & (mode == m)):
             row(f"  {name} {band}", in_band)
+            if a.visibility:
+                row("    in the frame", in_band & seen)
+                row("    not in it", in_band & ~seen)
 
 
 if __name__ == "__main__":
