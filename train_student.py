@@ -84,6 +84,11 @@ class StudentCfg:
     # "now", noise-free and undelayed (obs["critic"]), which asks the student to extrapolate over the ~190 ms
     # latency from images alone (docs/benchmarks.md, "The aux head's truth, as old as its frames")
     aux_target: str = "observed"
+    # m; > 0 weights each step of the object-position loss by 1 / (|object - palm| + this), normalised to a mean of 1:
+    # near the palm, where centimetres decide a catch, the squared errors are small and far ones (0.2-0.5 m) would
+    # outweigh them (docs/benchmarks.md, "The third student": its head does not resolve the object near the hand).
+    # 0: the plain mean squared error
+    aux_near_scale: float = 0.0
     # weight of a second object-position loss, on a head that reads the image features alone (StudentNetCfg.image_aux,
     # switched on by this): the object's position (m, robot base frame) when the frame was taken, from obs["policy"]
     # (as old as the frame, 1 cm noise), over the frames taken with the object in flight or in the hand. The aux loss
@@ -138,6 +143,8 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
         raise ValueError(f"ppo_coef must be >= 0, got {cfg.ppo_coef}")
     if cfg.aux_target not in AUX_TRUTH_OBS:
         raise ValueError(f"aux_target must be one of {tuple(AUX_TRUTH_OBS)}, got {cfg.aux_target!r}")
+    if cfg.aux_near_scale < 0:
+        raise ValueError(f"aux_near_scale must be >= 0 (m), got {cfg.aux_near_scale}")
     if cfg.image_aux_coef < 0:
         raise ValueError(f"image_aux_coef must be >= 0, got {cfg.image_aux_coef}")
     if cfg.image_aux_coef > 0 and not cfg.net.image_aux:
@@ -340,13 +347,23 @@ def masked_square_error(est: torch.Tensor, target: torch.Tensor, mask: torch.Ten
     return ((est - target).square() * weight).sum() / (est.shape[-1] * weight.sum()).clamp_min(1.0)
 
 
+def aux_square_error(est: torch.Tensor, target: torch.Tensor, near_scale: float = 0.0) -> torch.Tensor:
+    """Mean squared error of (..., 3) object-minus-palm estimates; near_scale > 0 (m): each position weighted by
+    1 / (|target| + near_scale), the weights normalised to a mean of 1 (StudentCfg.aux_near_scale)."""
+    err = (est - target).square()
+    if near_scale <= 0:
+        return err.mean()
+    weight = 1.0 / (target.norm(dim=-1, keepdim=True) + near_scale)
+    return (err * weight).mean() / weight.mean()
+
+
 def distill_loss(mean: torch.Tensor, aux: torch.Tensor, batch: dict, teacher_std: torch.Tensor, cfg: StudentCfg,
                  image_aux: torch.Tensor | None = None):
     """Imitation (+ aux) loss of the student's outputs on stored sequences, all (L, B, ...). With image_aux (the image
     head's estimates) -> (total, imitation, aux, image aux), the last the mean over the frames of a thrown object."""
     weight = 1.0 / teacher_std.square() if cfg.std_weighted else torch.ones_like(teacher_std)
     imitation = ((mean - batch["label"]).square() * weight).mean()
-    aux_loss = (aux - batch["aux_target"]).square().mean()
+    aux_loss = aux_square_error(aux, batch["aux_target"], cfg.aux_near_scale)
     total = imitation + cfg.aux_coef * aux_loss
     if image_aux is None:
         return total, imitation, aux_loss

@@ -50,7 +50,7 @@ from evaluate import EvalArgs, load_student, load_teacher, make_env_cfg, seed_ev
 import scene  # noqa: E402
 from models import DepthProprioEncoder, StudentNetCfg, StudentPolicy  # noqa: E402
 from student_aux_diagnosis import distance_bands  # noqa: E402  (docs/, this script's own folder)
-from train_student import StudentCfg, masked_square_error  # noqa: E402
+from train_student import StudentCfg, aux_square_error, masked_square_error  # noqa: E402
 
 SEQ_LEN = StudentCfg.seq_len  # steps per TBPTT chunk, as the student trains
 # --probes: the fresh nets docs/gpu_session.sh's probe stage trains in turn (its PROBE_ENCODERS), by name
@@ -272,6 +272,8 @@ def main() -> None:
                    help="the sequence probe's truth: the object minus the palm now, noise-free and undelayed (what "
                         "the committed student's aux head learnt), or as the policy observes it, latency steps old "
                         "(StudentCfg.aux_target's default)")
+    p.add_argument("--aux-near-scale", type=float, default=0.0,
+                   help="m; > 0: the aux loss weighted by 1 / (|object - palm| + this) (StudentCfg.aux_near_scale)")
     p.add_argument("--image-aux-coef", type=float, default=0.0,
                    help="the sequence probe adds this x the loss of an image head (StudentNetCfg.image_aux) on the "
                         "object's position when each frame was taken, as StudentCfg.image_aux_coef")
@@ -359,7 +361,7 @@ def sequence_probe(rec: dict, a, student, fresh_cfg, train_w: slice, test_w: sli
         _, aux, *image = fresh.sequence({"depth": as_seen(data["depth"][:, idx], fresh_cfg.depth_far, a.blind),
                                          "proprio": data["proprio"][:, idx]}, fresh.initial_hidden(a.batch_chunks),
                                         data["starts"][:, idx], image_aux=a.image_aux_coef > 0)
-        loss = (aux[..., :3] - data["target"][:, idx]).square().mean()
+        loss = aux_square_error(aux[..., :3], data["target"][:, idx], a.aux_near_scale)
         if image:  # over the frames with a known position, as train_student's distill_loss
             loss = loss + a.image_aux_coef * masked_square_error(image[0], data["frame_pos"][:, idx],
                                                                  data["frame_valid"][:, idx])

@@ -81,6 +81,22 @@ def test_the_depth_encoder_can_learn_where_an_object_is_in_the_image(encoder):
     assert rms < 0.15 * where.std()
 
 
+def test_the_near_weighted_aux_loss_counts_a_miss_at_the_palm_more_than_one_far_away():
+    """StudentCfg.aux_near_scale: the same 5 cm error costs more 0.1 m from the palm than 2 m from it (by
+    (2 + s) / (0.1 + s)); at 0 the loss is the plain mean squared error, as distill_loss always computed it."""
+    target = torch.tensor([[0.1, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    miss_near = target + torch.tensor([[0.05, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    miss_far = target + torch.tensor([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0]])
+    for est in (miss_near, miss_far):
+        assert torch.isclose(ts.aux_square_error(est, target), (est - target).square().mean())
+    near, far = ts.aux_square_error(miss_near, target, 0.3), ts.aux_square_error(miss_far, target, 0.3)
+    assert torch.isclose(near / far, torch.tensor(2.3 / 0.4))
+    # normalised: an error of one size everywhere costs what the plain loss says
+    assert torch.isclose(ts.aux_square_error(target + 0.05, target, 0.3), ts.aux_square_error(target + 0.05, target))
+    with pytest.raises(ValueError, match="aux_near_scale"):
+        small_cfg(aux_near_scale=-0.1)
+
+
 def test_a_student_saved_before_nearness_still_reads_depth(tmp_path):
     """Students saved before nearness became the default (their net config has no depth_input; the committed one up to
     the thirty-fourth session was one) were trained on depth (empty = 1): such a checkpoint must load reading depth, and
