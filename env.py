@@ -1173,11 +1173,11 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
         torch.cuda.reset_peak_memory_stats()
     policy = None
     if policy_path:
-        from evaluate import load_teacher  # lazy: evaluate imports this module
+        from evaluate import TRAINED_PHYSICS_FIELDS, load_teacher  # lazy: evaluate imports this module
         policy = load_teacher(policy_path, device)
         # the start poses and action space it was trained with (a palm-down teacher acts palm-down); the physics step
         # is the bench's own (its flags say what is timed), not the one the teacher learned at
-        trained = {k: v for k, v in policy.env_overrides().items() if k not in ("physics_dt", "substeps", "collide_every")}
+        trained = {k: v for k, v in policy.env_overrides().items() if k not in TRAINED_PHYSICS_FIELDS}
         cfg = dataclasses.replace(cfg or CatchEnvCfg(), **trained)
     t0 = time.perf_counter()
     env = CatchEnv(num_envs, device, cfg)

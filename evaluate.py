@@ -153,10 +153,12 @@ def speed_bin(speed: np.ndarray) -> np.ndarray:
 # Policies: callables policy(obs, env, starts) -> actions (N, A) in [-1, 1]; starts[w]: obs[w] opens a new episode
 
 
-# CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses, what its actions mean, and its
-# physics step (the committed checkpoints learned at 8 x 2.5 ms, the default before the thirty-fourth session)
+# the physics step a policy learned at (the committed checkpoints: 8 x 2.5 ms, the default before the thirty-fourth
+# session)
+TRAINED_PHYSICS_FIELDS = ("physics_dt", "substeps", "collide_every")
+# CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses, what its actions mean, its physics
 TRAINED_ENV_FIELDS = ("overhand_pose", "arm_action", "arm_action_scale", "palm_speed", "palm_rate", "ik_damping",
-                      "ik_rotation_weight", "physics_dt", "substeps", "collide_every")
+                      "ik_rotation_weight") + TRAINED_PHYSICS_FIELDS
 
 
 class RecurrentPolicy:

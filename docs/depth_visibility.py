@@ -48,6 +48,18 @@ def view_angles(ray: torch.Tensor, aim) -> tuple[torch.Tensor, torch.Tensor, tor
     return ahead, torch.rad2deg(torch.atan2(ray @ up, ahead)), torch.rad2deg(torch.atan2((ray @ right).abs(), ahead))
 
 
+def object_pixels(env: CatchEnv) -> torch.Tensor:
+    """(N,) the object's pixels in the true depth of the env's current state: those that change by more than 2 cm when
+    the object is moved 50 m up (out of view). The state the physics continues from is left as it was."""
+    obj_body = env.scene.body["object"]
+    depth = env.render_depth().clone()
+    pose = env.body_q[:, obj_body].clone()
+    env.body_q[:, obj_body, 2] += 50.0
+    without_object = env.render_depth()
+    env.body_q[:, obj_body] = pose
+    return ((depth - without_object).abs() > 0.02).flatten(1).sum(-1)
+
+
 def visibility(px: int, device: str = "cpu", aim=scene.CAMERA_TARGET) -> list[tuple[float, float, int]]:
     """(distance to the camera in m, flight share, object pixels) for every world and step of the flight."""
     cfg = CatchEnvCfg(depth=True, depth_width=px, depth_height=px, toss_file=BENCHMARK_TOSSES,
@@ -57,18 +69,13 @@ def visibility(px: int, device: str = "cpu", aim=scene.CAMERA_TARGET) -> list[tu
     hold = torch.zeros(env.num_envs, env.num_actions, device=env.device)
     camera = torch.tensor(scene.CAMERA_POS, device=env.device)
     half_fov = cfg.depth_fov_deg / 2  # deg; square images: the same both ways
-    obj_body = env.scene.body["object"]
     flight_time = torch.zeros(env.num_envs, device=env.device)
     launched_at = torch.full((env.num_envs,), -1, device=env.device)
     done_once = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
     rows = []
     for t in range(1, 300):
         _, _, done, info = env.step(hold)
-        depth = env.render_depth().clone()
-        pose = env.body_q[:, obj_body].clone()
-        env.body_q[:, obj_body, 2] += 50.0
-        without_object = env.render_depth()
-        env.body_q[:, obj_body] = pose  # the state the physics continues from is untouched
+        pixels = object_pixels(env)
         waiting = info["waiting"]
         new = (~waiting) & (launched_at < 0)
         launched_at = torch.where(new, torch.full_like(launched_at, t), launched_at)
@@ -77,7 +84,6 @@ def visibility(px: int, device: str = "cpu", aim=scene.CAMERA_TARGET) -> list[tu
         flying = (~waiting) & (~done_once) & (launched_at > 0)
         obj_pos = env.frames()[3]
         dist = (obj_pos - camera).norm(dim=-1)
-        pixels = ((depth - without_object).abs() > 0.02).flatten(1).sum(-1)
         share = (t - launched_at) * env.control_dt / flight_time.clamp_min(1e-3)
         ahead, elevation, azimuth = view_angles(obj_pos - camera, cfg.depth_camera_target)
         in_view = (ahead > 0) & (elevation.abs() < half_fov) & (azimuth < half_fov)

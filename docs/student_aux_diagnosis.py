@@ -12,7 +12,7 @@ Steps in the wait before a throw are left out.
 
 --visibility also splits each band by whether the object is in the frame the student was given at that step (its
 depth frame is as old as its other observations): the object's pixels in the true depth of that frame, counted as in
-docs/depth_visibility.py (against a second render with the object moved 50 m up), seen = at least 1. Two more renders
+docs/depth_visibility.py's object_pixels (against a second render with the object moved 50 m up), seen = at least 1. Two more renders
 a step: about twice the run time.
 """
 import argparse
@@ -25,6 +25,7 @@ import warp as wp
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 wp.config.enable_backward = False
 
+from depth_visibility import object_pixels  # noqa: E402  (docs/, this script's own folder)
 from env import CatchEnv, MODE_NAMES  # noqa: E402
 from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
 from models import dataclass_from_dict, reset_hidden  # noqa: E402
@@ -54,34 +55,27 @@ def main() -> None:
     student = policy.student
     env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
     policy.check_env(env)
-    obj_body = env.scene.body["object"]
-
-    def object_pixels() -> torch.Tensor:
-        """(N,) the object's pixels in the true depth of the state just rendered into the observations."""
-        depth = env.render_depth().clone()
-        pose = env.body_q[:, obj_body].clone()
-        env.body_q[:, obj_body, 2] += 50.0
-        without_object = env.render_depth()
-        env.body_q[:, obj_body] = pose  # the state the physics continues from is untouched
-        return ((depth - without_object).abs() > 0.02).flatten(1).sum(-1)
-
     obs = env.reset()
-    pixels_at = [object_pixels()] if a.visibility else []  # index k: the frame rendered by reset (0) or step k
+    # index k: the object's pixels in the frame rendered by reset (k = 0) or by step k
+    pixels_at = torch.zeros(a.steps + 1, a.worlds, dtype=torch.long, device=env.device)
+    if a.visibility:
+        pixels_at[0] = object_pixels(env)
+    worlds = torch.arange(a.worlds, device=env.device)
     seen = []  # per step: the object has a pixel in the frame the student was given
     hidden = student.initial_hidden(a.worlds, a.device)
     starts = torch.ones(a.worlds, dtype=torch.bool, device=a.device)
     est, truth, mode, flying = [], [], [], []
     with torch.no_grad():
-        for _ in range(a.steps):
+        for i in range(a.steps):
             hidden = reset_hidden(hidden, starts)
             action, aux, hidden = student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, hidden)
             target = env.obs_field(obs[AUX_TRUTH_OBS[trained_on]], "obj_minus_palm")
-            if a.visibility:  # obs came from index i = len(pixels_at) - 1; its frame was rendered at i - latency
-                frame = (len(pixels_at) - 1 - env.obs_latency).clamp_min(0)  # before 0: reset's frame (history fill)
-                seen.append(torch.stack(pixels_at)[frame, torch.arange(a.worlds, device=frame.device)] > 0)
+            if a.visibility:  # obs came from index i; its frame was rendered at i - latency
+                frame = (i - env.obs_latency).clamp_min(0)  # before 0: reset's frame (the history fill)
+                seen.append(pixels_at[frame, worlds] > 0)
             obs, _, done, info = env.step(action.clamp(-1.0, 1.0))
             if a.visibility:
-                pixels_at.append(object_pixels())
+                pixels_at[i + 1] = object_pixels(env)
             est.append(aux[:, :3])
             truth.append(target)
             mode.append(info["mode"].long())
