@@ -51,6 +51,9 @@ import scene  # noqa: E402
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 MODE_NAMES = ("underhand", "overhand")  # the throw mode: 0 and 1 in obs, info["mode"] and the toss files
+# why a world was reset as blown up (info["blowup_causes"] counts worlds per entry): a non-finite state, an arm or a
+# hand joint past CatchEnvCfg.blowup_speed, the object past blowup_object_speed or blowup_object_spin
+BLOWUP_CAUSES = ("nonfinite", "arm_joint_speed", "hand_joint_speed", "object_speed", "object_spin")
 
 
 @dataclass
@@ -706,9 +709,12 @@ class CatchEnv:
         ok = self.success(dist, floor_contact)
 
         finite = torch.isfinite(self.q).all(-1) & torch.isfinite(self.qd).all(-1)
-        blowup = (~finite | (self.qd[:, :22].abs().amax(-1) > cfg.blowup_speed)
-                  | (self.qd[:, 22:25].norm(dim=-1) > cfg.blowup_object_speed)
-                  | (self.qd[:, 25:28].norm(dim=-1) > cfg.blowup_object_spin))
+        causes = torch.stack((~finite,  # in BLOWUP_CAUSES' order (a NaN compares False below)
+                              self.qd[:, :6].abs().amax(-1) > cfg.blowup_speed,
+                              self.qd[:, 6:22].abs().amax(-1) > cfg.blowup_speed,
+                              self.qd[:, 22:25].norm(dim=-1) > cfg.blowup_object_speed,
+                              self.qd[:, 25:28].norm(dim=-1) > cfg.blowup_object_spin))
+        blowup = causes.any(0)
         was_waiting = self.waiting.clone()
         terms = self.reward_terms(actions, (palm_pos, palm_normal, tip_pos, obj_pos), dist)
         # a world that blew up earns nothing this step, and its NaNs must not reach the learner
@@ -732,6 +738,7 @@ class CatchEnv:
             "success": success,
             "blowups": blowup.sum(),
             "blowup": blowup,  # per world: reset this step because its physics went non-finite or too fast
+            "blowup_causes": causes.sum(-1),  # worlds per BLOWUP_CAUSES entry this step (one world may have several)
             "episode": {k: v.clone() for k, v in self.episode_sums.items()},
             "object": self.variant_object[self.variant].clone(),
             "scale": self.variant_scale[self.variant].clone(),
@@ -1215,10 +1222,12 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     env.physics.step = timed_physics_step
     t0 = time.perf_counter()
     done_acc = torch.zeros((), device=env.device)
+    blowups_acc = torch.zeros(len(BLOWUP_CAUSES), dtype=torch.long, device=env.device)
     for _ in range(steps):
         obs, _, done, info = env.step(policy(obs, env, starts))
         starts = done
         done_acc += done.sum()
+        blowups_acc += info["blowup_causes"]
     if env.device.type == "cuda":
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - t0
@@ -1264,6 +1273,8 @@ def benchmark(num_envs: int, device: str, steps: int = 200, cfg: CatchEnvCfg | N
     return {"worlds": num_envs, "env_steps_per_s": round(steps * num_envs / elapsed), "ms_per_step": round(1000 * elapsed / steps, 2),
             "build_s": round(build_s, 1), "gpu_mem_used_gb": round((total - free) / 2**30, 2), "torch_peak_gb": round(mem, 2),
             "episodes_ended": int(done_acc.item()), "control_dt": env.control_dt, "substeps": env.cfg.substeps,
+            # worlds reset as blown up during the timed steps, by cause (one world may count under several)
+            "blowup_causes": dict(zip(BLOWUP_CAUSES, blowups_acc.tolist())),
             # at the end of the run: the collision pipeline's contacts, speculative ones included
             "contacts_per_world": round(int(env.physics.contacts.rigid_contact_count.numpy()[0]) / num_envs, 2),
             **profile, **render, **kernels}

@@ -153,8 +153,8 @@ def speed_bin(speed: np.ndarray) -> np.ndarray:
 # Policies: callables policy(obs, env, starts) -> actions (N, A) in [-1, 1]; starts[w]: obs[w] opens a new episode
 
 
-# the physics step a policy learned at (the committed checkpoints: 8 x 2.5 ms, the default before the thirty-fourth
-# session)
+# the physics step a policy learned at (the committed student: 8 x 2.5 ms, the default before the thirty-fourth
+# session; the committed teacher: 6 x 3.33 ms since its update 1081)
 TRAINED_PHYSICS_FIELDS = ("physics_dt", "substeps", "collide_every")
 # CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses, what its actions mean, its physics
 TRAINED_ENV_FIELDS = ("overhand_pose", "arm_action", "arm_action_scale", "palm_speed", "palm_rate", "ik_damping",
@@ -358,6 +358,8 @@ class EpisodeTracker:
         self.nonfinite_obs = torch.zeros((), dtype=torch.long, device=dev)
         self.nonfinite_actions = torch.zeros((), dtype=torch.long, device=dev)
         self.blowups = torch.zeros((), dtype=torch.long, device=dev)
+        from env import BLOWUP_CAUSES
+        self.blowup_causes = torch.zeros(len(BLOWUP_CAUSES), dtype=torch.long, device=dev)
         self.accepting = True
         z = lambda dtype=torch.float32: torch.zeros(N, dtype=dtype, device=dev)  # noqa: E731
         self.state = {"counted": z(torch.bool), "speed": z(), "touched": z(torch.bool), "touching": z(torch.bool),
@@ -407,6 +409,8 @@ class EpisodeTracker:
         self.nonfinite_obs += (~torch.isfinite(obs["policy"])).sum()
         self.nonfinite_actions += (~torch.isfinite(actions)).sum()
         self.blowups += info["blowups"]
+        if "blowup_causes" in info:
+            self.blowup_causes += info["blowup_causes"]
         # the episode in a world was live during this physics step unless the world was waiting before it
         live = ~self.prev_waiting
         # a world that ended was reset inside step(): its pose now belongs to the next episode, so its state is read
@@ -510,8 +514,10 @@ class EpisodeTracker:
         return {k: b[:n].cpu().numpy() for k, b in self.buf.items()}
 
     def health(self) -> dict:
+        from env import BLOWUP_CAUSES
         return {"nonfinite_obs": int(self.nonfinite_obs.item()),
-                "nonfinite_actions": int(self.nonfinite_actions.item()), "blowups": int(self.blowups.item())}
+                "nonfinite_actions": int(self.nonfinite_actions.item()), "blowups": int(self.blowups.item()),
+                "blowup_causes": dict(zip(BLOWUP_CAUSES, self.blowup_causes.tolist()))}
 
 
 @torch.no_grad()
@@ -806,7 +812,9 @@ def write_markdown(res: dict, path: str) -> None:
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
         lines.append("")
     h = res["health"]
-    lines.extend(["## Health", "", f"Physics blow-ups {h['blowups']}, non-finite observations {h['nonfinite_obs']}, "
+    causes = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in h.get("blowup_causes", {}).items() if v)
+    lines.extend(["## Health", "", f"Physics blow-ups {h['blowups']}{f' ({causes})' if causes else ''}, "
+                  f"non-finite observations {h['nonfinite_obs']}, "
                   f"non-finite actions {h['nonfinite_actions']}, unfinished counted episodes {h['unfinished']}.", ""])
     with open(path, "w") as fh:
         fh.write("\n".join(lines))
@@ -950,6 +958,8 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
         res["health"]["benchmark_unfinished"] = sum(r["outcome"] == "unfinished" for r in res["benchmark"]["tosses"])
         for k in ("nonfinite_obs", "nonfinite_actions", "blowups"):
             res["health"][k] += b_health[k]
+        for k, v in b_health["blowup_causes"].items():
+            res["health"]["blowup_causes"][k] += v
     res["meta"] = {"split": env.cfg.split, "objects": list(env.object_names), "num_envs": env.num_envs,
                    "episodes_per_object": episodes_per_object, "env_steps": health["env_steps"],
                    "wall_s": time.time() - t0, "hold_steps": env.hold_steps, "throw_stage": env.throw_stage,

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from env import CatchEnvCfg, saved_env_cfg
+from env import BLOWUP_CAUSES, CatchEnvCfg, saved_env_cfg
 from models import (shutdown_distributed, TEACHER_FORMAT, ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
                     all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state, config_from_args,
                     dataclass_from_dict, init_distributed, is_main, load_checkpoint, load_state_checked, reset_hidden,
@@ -223,7 +223,7 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
     dev = ep_return.device
     zero = lambda: torch.zeros((), device=dev)
     stats = {"episodes": zero(), "successes": zero(), "return_sum": zero(), "length_sum": zero(), "blowups": zero(),
-             "overflows": zero(), "unconverged": zero()}
+             "overflows": zero(), "unconverged": zero(), **{f"blowups_{name}": zero() for name in BLOWUP_CAUSES}}
     episode_sums: dict[str, torch.Tensor] = {}
     info = {}
     for t in range(cfg.horizon):
@@ -254,6 +254,9 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
         stats["return_sum"] += torch.where(done, ep_return, 0.0).sum()
         stats["length_sum"] += torch.where(done, ep_length, 0.0).sum()
         stats["blowups"] += info["blowups"]
+        if "blowup_causes" in info:
+            for name, count in zip(BLOWUP_CAUSES, info["blowup_causes"].unbind()):
+                stats[f"blowups_{name}"] += count
         if "overflow" in info:
             stats["overflows"] += info["overflow"]
         if "solver_unconverged" in info:
@@ -619,6 +622,8 @@ def log_row(counters: dict, rollout_stats: dict, update_stats: dict, optimizer, 
         device_part[f"curriculum/{k}"] = torch.as_tensor(v, dtype=torch.float32, device=episodes.device).mean()
     device_part.update(update_stats)
     device_part["perf/blowups"] = rollout_stats["blowups"]  # worlds reset because their physics went non-finite
+    for name in BLOWUP_CAUSES:  # ... or too fast: which way (one world may count under several)
+        device_part[f"perf/blowups/{name}"] = rollout_stats[f"blowups_{name}"]
     device_part["perf/solver_overflows"] = rollout_stats["overflows"]  # world-steps past njmax/nconmax (env info)
     device_part["perf/solver_unconverged"] = rollout_stats["unconverged"]  # world-steps at the solver's iteration cap
     keys = list(device_part)

@@ -312,11 +312,33 @@ def test_nan_world_is_reset_alone_and_counted(catch_env):
     env.qd[2, 3] = float("nan")
     _, reward, done, info = env.step(torch.zeros(env.num_envs, env.num_actions))
     assert int(info["blowups"]) == 1
+    from env import BLOWUP_CAUSES
+    assert dict(zip(BLOWUP_CAUSES, info["blowup_causes"].tolist())) == {  # and why: its state went non-finite
+        "nonfinite": 1, "arm_joint_speed": 0, "hand_joint_speed": 0, "object_speed": 0, "object_spin": 0}
     assert bool(done[2]) and not done[[0, 1, 3, 4, 5, 6, 7]].any()
     assert torch.isfinite(env.q).all() and torch.isfinite(env.qd).all() and torch.isfinite(reward).all()
     others = [0, 1, 3, 4, 5, 6, 7]
     assert (env.episode_step[others] == steps_before[others] + 1).all()
     assert (env.q[others, :6] - before[others, :6]).abs().max() < 0.2  # they carried on from where they were
+
+
+def test_a_blowup_is_put_down_to_its_cause(catch_env, monkeypatch):
+    """The too-fast tests, each alone: a hand joint's limit at 0 rad/s blows up exactly the worlds whose fingers
+    moved, as the hand's, not the arm's or the object's."""
+    env = catch_env
+    from env import BLOWUP_CAUSES
+    env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
+    env._refresh(force=True)
+    env.step(torch.zeros(env.num_envs, env.num_actions))
+    monkeypatch.setattr(env.cfg, "blowup_speed", 1e-6)  # rad/s: any joint in motion is "too fast"
+    monkeypatch.setattr(env.cfg, "blowup_object_speed", 1e9)
+    monkeypatch.setattr(env.cfg, "blowup_object_spin", 1e9)
+    action = torch.zeros(env.num_envs, env.num_actions)
+    action[:, 6:] = 1.0  # every finger closes
+    _, _, done, info = env.step(action)
+    causes = dict(zip(BLOWUP_CAUSES, info["blowup_causes"].tolist()))
+    assert causes["hand_joint_speed"] == env.num_envs == int(info["blowups"]) == int(done.sum()), causes
+    assert causes["nonfinite"] == causes["object_speed"] == causes["object_spin"] == 0, causes
 
 
 def test_each_throw_mode_advances_its_own_curriculum(catch_env, monkeypatch):

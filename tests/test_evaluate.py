@@ -311,10 +311,16 @@ def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_
     from env import CatchEnvCfg
     today = (CatchEnvCfg.physics_dt, CatchEnvCfg.substeps)
     assert (cfg.physics_dt, cfg.substeps) == today  # it saved no physics step: today's
-    # the committed teacher learned at 8 x 2.5 ms, before 6 x 3.33 ms became the default: it is evaluated as it learned
-    committed = ev.load_teacher(str(Path(__file__).resolve().parents[1] / "checkpoints/teacher.pt"), "cpu")
-    cfg = ev.make_env_cfg(args, "train", policy=committed)
+    # a teacher that learned at 8 x 2.5 ms (updates 1-1080 of the committed one did, before 6 x 3.33 ms became the
+    # default) is evaluated as it learned, not at today's step
+    save_checkpoint(tmp_path / "t.pt", {"format": CHECKPOINT_FORMAT, "agent": agent.state_dict(), "model": agent.describe(),
+                                        "config": {"env": {"physics_dt": 0.0025, "substeps": 8}}})
+    cfg = ev.make_env_cfg(args, "train", policy=ev.load_teacher(str(tmp_path / "t.pt"), "cpu"))
     assert (cfg.physics_dt, cfg.substeps) == (0.0025, 8) != today
+    committed = ev.load_teacher(str(Path(__file__).resolve().parents[1] / "checkpoints/teacher.pt"), "cpu")
+    saved = committed.env_overrides()
+    cfg = ev.make_env_cfg(args, "train", policy=committed)
+    assert (cfg.physics_dt, cfg.substeps) == (saved["physics_dt"], saved["substeps"])  # the committed one: its own
     assert ev.make_env_cfg(args, "train", policy=ev.StillPolicy()).overhand_pose == "palm_forward"  # the default
 
 
