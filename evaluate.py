@@ -332,6 +332,9 @@ RECORD_FIELDS = {
     "impact_speed": torch.float32, "palm_speed_at_touch": torch.float32, "first_touch_outer": torch.bool,
     "tips_palm_at_touch": torch.float32,  # m, mean fingertip pad to palm centre then: how closed the hand was
     "impact_angle": torch.float32,  # deg between that relative velocity and into-the-palm (-normal): 0 = head-on
+    # the episode's index in its world: 0 = the world's first, thrown at the reset with no wait before it (at 512
+    # worlds most counted episodes are; training sees mostly later ones, each after a wait of 1-8 steps)
+    "world_episode": torch.long,
 }
 
 
@@ -368,8 +371,9 @@ class EpisodeTracker:
                       "fc_first": z(), "fc_max": z(), "min_dist": z(), "prev_dist": z(), "dist_valid": z(torch.bool),
                       "prev_vel": torch.zeros(N, 3, device=dev), "vel_valid": z(torch.bool), "reach": z(), "flight": z(),
                       "impact_speed": z(), "palm_speed_at_touch": z(), "first_touch_outer": z(torch.bool),
-                      "tips_palm_at_touch": z(), "impact_angle": z(),
+                      "tips_palm_at_touch": z(), "impact_angle": z(), "world_episode": z(torch.long),
                       "prev_palm": torch.zeros(N, 3, device=dev)}
+        self.world_launches = z(torch.long)  # throws launched so far in each world
         self.prev_waiting = env.waiting.clone()
 
     # -- episode starts --
@@ -388,7 +392,8 @@ class EpisodeTracker:
                  "fc_max": 0.0, "min_dist": math.inf, "reach": (env.toss_target - palm_pos).norm(dim=-1),
                  "flight": env._flight_time(env.toss_start, env.toss_vel, env.toss_target),
                  "impact_speed": math.nan, "palm_speed_at_touch": math.nan, "tips_palm_at_touch": math.nan,
-                 "impact_angle": math.nan}
+                 "impact_angle": math.nan, "world_episode": self.world_launches}
+        self.world_launches = self.world_launches + worlds.long()
         for k, v in s.items():
             if k in ("prev_vel", "vel_valid", "prev_palm"):
                 continue  # set in observe(), after the launch
@@ -482,7 +487,8 @@ class EpisodeTracker:
                   "blowup": info.get("blowup", torch.zeros_like(info["success"])),
                   "reach": s["reach"], "flight": s["flight"], "impact_speed": s["impact_speed"],
                   "palm_speed_at_touch": s["palm_speed_at_touch"], "first_touch_outer": s["first_touch_outer"],
-                  "tips_palm_at_touch": s["tips_palm_at_touch"], "impact_angle": s["impact_angle"]}
+                  "tips_palm_at_touch": s["tips_palm_at_touch"], "impact_angle": s["impact_angle"],
+                  "world_episode": s["world_episode"]}
         for k, v in values.items():
             self.buf[k].index_copy_(0, row, v.to(self.buf[k].dtype))
         self.count += rec.sum()
@@ -636,6 +642,7 @@ def summarise(records: dict, object_names: list[str], scales, hold_steps: int) -
     res["per_mode"] = table((records["mode"] < 0.5).astype(int), ["overhand", "underhand"])
     res["per_reach"] = table(bin_index(records["reach"], REACH_BINS), bin_labels(REACH_BINS))
     res["per_flight"] = table(bin_index(records["flight"], FLIGHT_BINS), bin_labels(FLIGHT_BINS))
+    res["per_world_episode"] = table(np.minimum(records["world_episode"], 1), ["first", "later"])
     n_fail = n - k
     res["failures"] = {"total": n_fail}
     for name in FAILURE_CLASSES:
@@ -758,6 +765,9 @@ def write_markdown(res: dict, path: str) -> None:
     if "per_reach" in res:  # reports written before these tables lack them
         rate_table("Per reach: palm centre at launch to the toss target (m)", res["per_reach"], "reach")
         rate_table("Per flight time to the target (s)", res["per_flight"], "flight")
+    if "per_world_episode" in res:
+        rate_table("Per episode of its world (first: thrown at the reset, no wait before it; later: after the wait "
+                   "for the next object refresh, as in training)", res["per_world_episode"], "episode")
     f = res["failures"]
     lines.extend(["## Failure taxonomy", "", f"{f['total']} failures.", "", "| class | count | share of failures |",
                   "|---|---:|---|"])
@@ -980,7 +990,7 @@ def self_test(res: dict) -> list[str]:
         if h.get(k, 0):
             problems.append(f"{k} = {h[k]}")
     n = res["episodes"]
-    for table in ("per_object", "per_speed", "per_scale", "per_mode"):
+    for table in ("per_object", "per_speed", "per_scale", "per_mode", "per_world_episode"):
         if sum(e["episodes"] for e in res[table].values()) != n:
             problems.append(f"{table} episodes do not add up to {n}")
     if sum(res["failures"][c]["count"] for c in FAILURE_CLASSES) != res["failures"]["total"]:

@@ -15,6 +15,10 @@
 # copies runs/teacher*/checkpoint.pt and progress.csv (checkpoints every 20 updates, ~60 s) and $JOB/log.txt out.
 # The thirteenth session lost two machines 2 and 4 minutes into training, with polls 110-150 s apart: the first poll
 # soon after the first checkpoint (~60 s past the first update), and none longer than ~90 s.
+# A poll that waits for the teacher's evaluation must wait for a report newer than $JOB/.teacher_done (e.g. `find
+# results/teacher_train/results.md -newer $JOB/.teacher_done`): the tracked tree already holds an older one there.
+# After a machine is taken back, resume on the next one from the last checkpoint a poll brought back, carried in as a
+# run folder (TEACHER_RESUME=runs/<name> holding checkpoint.pt and progress.csv: the optimiser comes with it).
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh

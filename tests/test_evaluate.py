@@ -192,9 +192,17 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
     per_object = [e["episodes"] for e in res["per_object"].values()]
     # counted by launch: the first k tosses thrown of every object, no more
     assert per_object == [k] * len(per_object), per_object
-    for table in ("per_object", "per_speed", "per_scale", "per_mode"):
+    for table in ("per_object", "per_speed", "per_scale", "per_mode", "per_world_episode"):
         assert sum(e["episodes"] for e in res[table].values()) == n, table
         assert sum(e["successes"] for e in res[table].values()) == 0, table
+    rec = res["_records"]
+    # each world's first episode (thrown at the reset, no wait) is told from its later ones: every world's first
+    # counts here (k tosses of each object take several rounds of these few worlds), and once
+    first = rec["world_episode"] == 0
+    assert sorted(rec["world"][first]) == list(range(env.num_envs))
+    assert res["per_world_episode"]["first"]["episodes"] == env.num_envs < n
+    for w in range(env.num_envs):  # a world's episodes, in the order they ended, are its 1st, 2nd, ... launched
+        assert (np.diff(rec["world_episode"][rec["world"] == w]) > 0).all(), w
     f = res["failures"]
     assert f["total"] == n
     assert f["missed"]["count"] + f["ricochet"]["count"] == n, f
