@@ -323,8 +323,8 @@ def test_nan_world_is_reset_alone_and_counted(catch_env):
 
 
 def test_a_blowup_is_put_down_to_its_cause(catch_env, monkeypatch):
-    """The too-fast tests, each alone: a hand joint's limit at 0 rad/s blows up exactly the worlds whose fingers
-    moved, as the hand's, not the arm's or the object's."""
+    """With the joint-speed limit at ~0 rad/s and every finger closing, every world blows up and each is put down
+    to a hand joint (and to no object cause, nor to a non-finite state)."""
     env = catch_env
     from env import BLOWUP_CAUSES
     env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))

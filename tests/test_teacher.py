@@ -316,6 +316,9 @@ def test_resume_continues_counters_csv_and_budget(tiny_env, tmp_path):
                 "perf/learn_s", "loss/policy", "loss/value", "loss/entropy", "loss/kl", "lr",
                 "benchmark/success_rate", "env_steps", "wall_s", "perf/solver_overflows", "perf/solver_unconverged"):
         assert key in rows[0], key
+    from env import BLOWUP_CAUSES
+    for name in BLOWUP_CAUSES:  # every update says why worlds blew up, if any did (counts, so whole numbers)
+        assert float(rows[-1][f"perf/blowups/{name}"]).is_integer(), name
     assert all(math.isfinite(float(rows[-1][k])) for k in ("loss/policy", "loss/value", "loss/kl", "lr"))
     payload = load_checkpoint(second["checkpoint"], "cpu", tt.CHECKPOINT_KEYS)
     assert payload["update"] == 3 and payload["config"]["resume"] == first["checkpoint"]
