@@ -68,6 +68,16 @@ class CatchEnvCfg:
     object_mass_range: tuple[float, ...] = (0.8, 1.2)  # x the manifest mass (scaled with size^3), domain randomisation
     object_mass_max: float = 0.6  # kg, the LEAP hand's payload range; heavier draws are clipped
     object_friction_range: tuple[float, ...] = (0.5, 1.2)  # Coulomb mu of the object, domain randomisation
+    # which mu a contact of the object takes. "object": the object's own (its shapes get a higher MuJoCo geom
+    # priority), so the randomisation above acts on the hand's grip. "max": MuJoCo's rule for equal priorities, the
+    # larger of the two shapes', i.e. max(scene.ROBOT_MU = 1.0, object mu) against the hand: randomised only above 1.0,
+    # what every run before the thirty-fifth session trained with (checkpoints that predate the field keep it)
+    object_friction_rule: str = "object"
+    # the object's contact softness (MuJoCo solref). "authored": scene.CONTACT_SOLREF (0.005 s, raised by MuJoCo to
+    # 2 x the physics step), like every other shape. "variant_default": what runs before the thirty-fifth session had:
+    # each object switched in at a refresh took MuJoCo's default 0.02 s, which a contact with the hand mixes half and
+    # half with the hand's into 0.0125 s, 2.5 times as soft as meant
+    object_solref: str = "authored"
     object_order: str = "random"  # "random": every toss draws its object from the unlocked set; "cycle": the n-th
     #   toss begun (over all worlds) throws object n mod unlocked, every object equally often (evaluate.py's protocol:
     #   the first 12 tosses are the 12 training objects, so 12 worlds throw every one at once)
@@ -186,7 +196,8 @@ class CatchEnvCfg:
     # fields added after checkpoints were first written, and the value the older checkpoints' runs had
     # (models.dataclass_from_dict fills them in, as StudentNetCfg.PREDATED for the student's net)
     PREDATED: typing.ClassVar[dict] = {"overhand_pose": "palm_down", "arm_action": "joint",
-                                       "depth_camera_target": scene.CAMERA_TARGET_FIRST}
+                                       "depth_camera_target": scene.CAMERA_TARGET_FIRST, "object_friction_rule": "max",
+                                       "object_solref": "variant_default"}
 
     def validate(self) -> None:
         def pair(name, lo=None, hi=None):
@@ -214,6 +225,10 @@ class CatchEnvCfg:
                              f"{self.overhand_success_threshold!r}")
         if self.substeps < 1 or self.refresh_every < 1 or self.collide_every < 1:
             raise ValueError("CatchEnvCfg.substeps, refresh_every and collide_every must be >= 1")
+        if self.object_solref not in ("authored", "variant_default"):
+            raise ValueError(f"CatchEnvCfg.object_solref must be 'authored' or 'variant_default', got {self.object_solref!r}")
+        if self.object_friction_rule not in ("object", "max"):
+            raise ValueError(f"CatchEnvCfg.object_friction_rule must be 'object' or 'max', got {self.object_friction_rule!r}")
         if self.solver_cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"CatchEnvCfg.solver_cone must be 'elliptic' or 'pyramidal', got {self.solver_cone!r}")
         if self.collide_every * self.physics_dt * 9.0 > 0.05:  # the fastest throw must stay inside the speculative gap
@@ -310,7 +325,9 @@ class CatchEnv:
         objects, base_dir = scene.load_objects(cfg.manifest, None if cfg.split == "all" else cfg.split)
         self.objects = objects
         self.object_names = [o["name"] for o in objects]
-        self.scene = scene.build_scene(N, objects, tuple(cfg.object_scales), base_dir=base_dir, device=self.wp_device)
+        self.scene = scene.build_scene(N, objects, tuple(cfg.object_scales), base_dir=base_dir, device=self.wp_device,
+                                       object_priority=1 if cfg.object_friction_rule == "object" else 0,
+                                       object_solref=cfg.object_solref == "authored")
         self.physics = scene.Physics(
             self.scene, dt=cfg.physics_dt, substeps=cfg.substeps, njmax=cfg.njmax, nconmax=cfg.nconmax,
             iterations=cfg.solver_iterations, ls_iterations=cfg.ls_iterations, collide_every=cfg.collide_every,

@@ -157,8 +157,9 @@ def speed_bin(speed: np.ndarray) -> np.ndarray:
 # session; the committed teacher: 6 x 3.33 ms since its update 1081)
 TRAINED_PHYSICS_FIELDS = ("physics_dt", "substeps", "collide_every")
 # CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses, what its actions mean, its physics
+# (the object's contacts: every checkpoint before the thirty-fifth session learned under "max" and "variant_default")
 TRAINED_ENV_FIELDS = ("overhand_pose", "arm_action", "arm_action_scale", "palm_speed", "palm_rate", "ik_damping",
-                      "ik_rotation_weight") + TRAINED_PHYSICS_FIELDS
+                      "ik_rotation_weight", "object_friction_rule", "object_solref") + TRAINED_PHYSICS_FIELDS
 
 
 class RecurrentPolicy:

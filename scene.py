@@ -170,9 +170,19 @@ def _find(builder, suffix: str) -> int:
     return hits[-1]
 
 
-def object_variant(entry: dict, scale: float, base_dir: str) -> newton.ModelBuilder:
-    """A single-body builder for one manifest object at one uniform scale (mass scales with s^3)."""
+def object_variant(entry: dict, scale: float, base_dir: str, priority: int = 0,
+                   authored_solref: bool = True) -> newton.ModelBuilder:
+    """A single-body builder for one manifest object at one uniform scale (mass scales with s^3).
+
+    A variant switched into a world brings its shapes' MuJoCo attributes with it, so they are authored here:
+    `authored_solref` gives its shapes CONTACT_SOLREF (False: none, so a switched-in variant falls back to MuJoCo's
+    default 0.02 s, as every variant did before the thirty-fifth session); `priority` > 0 makes the object's friction
+    its contacts' (MuJoCo's geom priority; at equal priority a contact takes the larger of the two shapes' mu)."""
     b = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(b)
+    custom = {"mujoco:geom_priority": int(priority)}
+    if authored_solref:
+        custom.update({"mujoco:solref": wp.vec2(*CONTACT_SOLREF), "mujoco:solref_mode": 1})  # 1: SOLREF_MODE_RAW
     inertia = np.asarray(entry["inertia"], float) * scale**5
     body = b.add_body(
         mass=float(entry["mass"]) * scale**3,
@@ -186,18 +196,18 @@ def object_variant(entry: dict, scale: float, base_dir: str) -> newton.ModelBuil
         xf = wp.transform(tuple(float(p) * scale for p in part.get("pos", (0, 0, 0))), wp.quat(*part.get("quat", (0, 0, 0, 1))))
         kind = part["type"]
         if kind == "sphere":
-            b.add_shape_sphere(body, xform=xf, radius=part["radius"] * scale, cfg=cfg)
+            b.add_shape_sphere(body, xform=xf, radius=part["radius"] * scale, cfg=cfg, custom_attributes=custom)
         elif kind == "box":
             hx, hy, hz = (h * scale for h in part["half_extents"])
-            b.add_shape_box(body, xform=xf, hx=hx, hy=hy, hz=hz, cfg=cfg)
+            b.add_shape_box(body, xform=xf, hx=hx, hy=hy, hz=hz, cfg=cfg, custom_attributes=custom)
         elif kind == "capsule":
-            b.add_shape_capsule(body, xform=xf, radius=part["radius"] * scale, half_height=part["half_height"] * scale, cfg=cfg)
+            b.add_shape_capsule(body, xform=xf, radius=part["radius"] * scale, half_height=part["half_height"] * scale, cfg=cfg, custom_attributes=custom)
         elif kind == "cylinder":
-            b.add_shape_cylinder(body, xform=xf, radius=part["radius"] * scale, half_height=part["half_height"] * scale, cfg=cfg)
+            b.add_shape_cylinder(body, xform=xf, radius=part["radius"] * scale, half_height=part["half_height"] * scale, cfg=cfg, custom_attributes=custom)
         elif kind == "convex":
             vertices = _read_obj_vertices(os.path.join(base_dir, part["mesh"])) * scale
             mesh = newton.Mesh(vertices, _hull_indices(vertices), compute_inertia=False)
-            b.add_shape_convex_hull(body, xform=xf, mesh=mesh, cfg=cfg)
+            b.add_shape_convex_hull(body, xform=xf, mesh=mesh, cfg=cfg, custom_attributes=custom)
         else:
             raise ValueError(f"object {entry['name']!r}: unknown collision part type {kind!r}")
     return b
@@ -239,8 +249,11 @@ def build_scene(
     base_dir: str | None = None,
     device: str | None = None,
     ground: bool = True,
+    object_priority: int = 0,
+    object_solref: bool = True,
 ) -> Scene:
-    """Build `num_worlds` worlds of robot + switchable object; returns the finalized `Scene`."""
+    """Build `num_worlds` worlds of robot + switchable object; returns the finalized `Scene`. `object_priority` and
+    `object_solref`: the objects' contact attributes (object_variant's `priority` and `authored_solref`)."""
     if not objects:
         raise ValueError("build_scene needs at least one object")
     base_dir = base_dir or os.path.dirname(OBJECT_MANIFEST)
@@ -249,7 +262,7 @@ def build_scene(
     env.rigid_gap = RIGID_GAP
     body = add_robot(env)
     variants = [(i, float(s)) for i in range(len(objects)) for s in scales]
-    variant_builders = [object_variant(objects[i], s, base_dir) for i, s in variants]
+    variant_builders = [object_variant(objects[i], s, base_dir, object_priority, object_solref) for i, s in variants]
     obj = env.add_body(xform=wp.transform((1.0, 0.0, 1.0), wp.quat_identity()), label="object")
     env.add_body_variants(obj, variant_builders)
     body["object"] = obj
@@ -266,6 +279,8 @@ def build_scene(
     if ground:
         scene.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=0.8, gap=RIGID_GAP))
     model = scene.finalize(device=device)
+    # (the rows of the object variants hold this only until a refresh switches a variant in: that brings the variant's
+    # own attributes, which object_variant authors)
     solref = model.mujoco.solref.numpy()
     solref[:] = CONTACT_SOLREF
     model.mujoco.solref.assign(solref)

@@ -68,8 +68,8 @@ def run_episode(env, policy, max_steps=None):
     return outcome
 
 
-def palm_tosses(env, speed_flight_s=0.45):
-    """Slow underhand lobs of the ball straight into each world's palm (as a toss list)."""
+def palm_tosses(env, speed_flight_s=0.45, obj="my_ball"):
+    """Slow underhand lobs of the ball (or `obj`) straight into each world's palm (as a toss list)."""
     env.cfg.noise_start_pose = 0.0
     env.cfg.overhand_share = 0.0
     env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))  # every robot at its underhand start pose
@@ -80,7 +80,7 @@ def palm_tosses(env, speed_flight_s=0.45):
     g = torch.tensor([0.0, 0.0, -9.81])
     vel = (target - start - 0.5 * g * speed_flight_s**2) / speed_flight_s
     for _ in range(env.num_envs):
-        tosses.append({"object": "my_ball", "scale": 1.0, "mode": "underhand", "start": start.tolist(),
+        tosses.append({"object": obj, "scale": 1.0, "mode": "underhand", "start": start.tolist(),
                        "velocity": vel.tolist(), "spin": [0, 0, 0], "target": target.tolist()})
     return tosses
 
@@ -181,6 +181,50 @@ def test_scripted_closing_hand_catches_and_open_hand_does_not(catch_env, replay)
     env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
     dropped = run_episode(env, always_open)
     assert (dropped == 0).all(), dropped
+
+
+def object_hand_contacts(env, steps=40):
+    """Step with the hand at rest; (mu, solref time constant in s) of every contact between the object and a robot
+    shape on the way, read from MuJoCo-Warp's contact list."""
+    solver = env.physics.solver
+    geom_shape = solver.mjc_geom_to_newton_shape.numpy()
+    shape_body = env.scene.model.shape_body.numpy() % env.scene.bodies_per_world
+    obj = env.scene.body["object"]
+    found = []
+    for _ in range(steps):
+        env.step(torch.zeros(env.num_envs, env.num_actions))
+        c, n = solver.mjw_data.contact, int(solver.mjw_data.nacon.numpy()[0])
+        for mu, solref, world, geoms in zip(c.friction.numpy()[:n, 0], c.solref.numpy()[:n, 0],
+                                            c.worldid.numpy()[:n], c.geom.numpy()[:n]):
+            bodies = {int(shape_body[geom_shape[world, g]]) for g in geoms}
+            if obj in bodies and min(bodies) < obj:  # the object and a robot body (the floor's shape has none)
+                found.append((float(mu), float(solref)))
+    return found
+
+
+def test_the_objects_friction_and_contact_softness_reach_its_contacts_with_the_hand(catch_env, replay, tmp_path):
+    """CatchEnvCfg.object_friction_rule / object_solref: by default a box lobbed into the palm touches it with the
+    box's own mu (the replayed tosses' nominal scene.OBJECT_MU, 0.8, below the hand's 1.0) and the authored contact
+    softness; with the rules every checkpoint before them learned under, with max(hand, object) = 1.0 and, once
+    the box has been switched in, the 0.0125 s mix of its default 0.02 s and the hand's 0.005 s."""
+    from env import CatchEnv, CatchEnvCfg
+
+    replay(palm_tosses(catch_env, obj="my_box"))
+    catch_env._begin_wait(torch.ones(catch_env.num_envs, dtype=torch.bool))
+    contacts = object_hand_contacts(catch_env)
+    assert contacts, "the lobs never touched the hand"
+    assert all(abs(mu - scene.OBJECT_MU) < 1e-5 for mu, _ in contacts), sorted(set(contacts))
+    assert max(tc for _, tc in contacts) < 2 * catch_env.cfg.physics_dt + 1e-4, sorted(set(contacts))
+
+    legacy = CatchEnv(2, "cpu", dataclasses.replace(catch_env.cfg, object_friction_rule="max",
+                                                    object_solref="variant_default", seed=1))
+    legacy.reset()
+    use_tosses(legacy, palm_tosses(legacy, obj="my_box"), tmp_path)
+    legacy._begin_wait(torch.ones(legacy.num_envs, dtype=torch.bool))
+    contacts = object_hand_contacts(legacy)
+    assert contacts, "the lobs never touched the hand"
+    assert all(abs(mu - scene.ROBOT_MU) < 1e-5 for mu, _ in contacts), sorted(set(contacts))
+    assert any(abs(tc - 0.0125) < 1e-4 for _, tc in contacts), sorted(set(contacts))
 
 
 def test_a_solve_stopped_at_its_iteration_cap_is_counted(catch_env):

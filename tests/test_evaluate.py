@@ -329,6 +329,9 @@ def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_
     saved = committed.env_overrides()
     cfg = ev.make_env_cfg(args, "train", policy=committed)
     assert (cfg.physics_dt, cfg.substeps) == (saved["physics_dt"], saved["substeps"])  # the committed one: its own
+    # and the object's contacts as it learned them, which predate today's rules (CatchEnvCfg.PREDATED)
+    assert (cfg.object_friction_rule, cfg.object_solref) == ("max", "variant_default")
+    assert (CatchEnvCfg.object_friction_rule, CatchEnvCfg.object_solref) == ("object", "authored")
     assert ev.make_env_cfg(args, "train", policy=ev.StillPolicy()).overhand_pose == "palm_forward"  # the default
 
 
