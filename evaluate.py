@@ -363,6 +363,7 @@ class EpisodeTracker:
         self.nonfinite_actions = torch.zeros((), dtype=torch.long, device=dev)
         self.blowups = torch.zeros((), dtype=torch.long, device=dev)
         from env import BLOWUP_CAUSES
+        self.blowup_cause_names = BLOWUP_CAUSES
         self.blowup_causes = torch.zeros(len(BLOWUP_CAUSES), dtype=torch.long, device=dev)
         self.accepting = True
         z = lambda dtype=torch.float32: torch.zeros(N, dtype=dtype, device=dev)  # noqa: E731
@@ -521,10 +522,9 @@ class EpisodeTracker:
         return {k: b[:n].cpu().numpy() for k, b in self.buf.items()}
 
     def health(self) -> dict:
-        from env import BLOWUP_CAUSES
         return {"nonfinite_obs": int(self.nonfinite_obs.item()),
                 "nonfinite_actions": int(self.nonfinite_actions.item()), "blowups": int(self.blowups.item()),
-                "blowup_causes": dict(zip(BLOWUP_CAUSES, self.blowup_causes.tolist()))}
+                "blowup_causes": dict(zip(self.blowup_cause_names, self.blowup_causes.tolist()))}
 
 
 @torch.no_grad()

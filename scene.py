@@ -103,6 +103,7 @@ ROBOT_MU = 1.0  # LEAP fingertips are rubber-padded
 # MuJoCo advises (at the default 3.33 ms its refsafe raises it to 2 x dt, 6.7 ms); its default
 # 0.02 s lets a 5 m/s ball sink ~2 cm into the palm before it stops
 CONTACT_SOLREF = (0.005, 1.0)
+SOLREF_MODE_RAW = 1  # Newton's mujoco:solref_mode that passes a shape's solref to MuJoCo as authored
 OBJECT_MU = 0.8
 
 
@@ -182,7 +183,7 @@ def object_variant(entry: dict, scale: float, base_dir: str, priority: int = 0,
     newton.solvers.SolverMuJoCo.register_custom_attributes(b)
     custom = {"mujoco:geom_priority": int(priority)}
     if authored_solref:
-        custom.update({"mujoco:solref": wp.vec2(*CONTACT_SOLREF), "mujoco:solref_mode": 1})  # 1: SOLREF_MODE_RAW
+        custom.update({"mujoco:solref": wp.vec2(*CONTACT_SOLREF), "mujoco:solref_mode": SOLREF_MODE_RAW})
     inertia = np.asarray(entry["inertia"], float) * scale**5
     body = b.add_body(
         mass=float(entry["mass"]) * scale**3,
@@ -284,7 +285,7 @@ def build_scene(
     solref = model.mujoco.solref.numpy()
     solref[:] = CONTACT_SOLREF
     model.mujoco.solref.assign(solref)
-    model.mujoco.solref_mode.fill_(1)  # SOLREF_MODE_RAW: use the solref above as authored
+    model.mujoco.solref_mode.fill_(SOLREF_MODE_RAW)
     return Scene(
         model=model,
         num_worlds=num_worlds,

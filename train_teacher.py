@@ -223,7 +223,8 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
     dev = ep_return.device
     zero = lambda: torch.zeros((), device=dev)
     stats = {"episodes": zero(), "successes": zero(), "return_sum": zero(), "length_sum": zero(), "blowups": zero(),
-             "overflows": zero(), "unconverged": zero(), **{f"blowups_{name}": zero() for name in BLOWUP_CAUSES}}
+             "overflows": zero(), "unconverged": zero()}
+    blowup_causes = torch.zeros(len(BLOWUP_CAUSES), device=dev)  # worlds per cause, split into stats after the loop
     episode_sums: dict[str, torch.Tensor] = {}
     info = {}
     for t in range(cfg.horizon):
@@ -255,8 +256,7 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
         stats["length_sum"] += torch.where(done, ep_length, 0.0).sum()
         stats["blowups"] += info["blowups"]
         if "blowup_causes" in info:
-            for name, count in zip(BLOWUP_CAUSES, info["blowup_causes"].unbind()):
-                stats[f"blowups_{name}"] += count
+            blowup_causes += info["blowup_causes"]
         if "overflow" in info:
             stats["overflows"] += info["overflow"]
         if "solver_unconverged" in info:
@@ -272,6 +272,7 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
     # Bootstrap value of the state after the last step. Its new critic state is discarded: the next rollout's
     # first act() recomputes it from `hidden` (rsl_rl PR #206 is the bug of keeping it).
     buf["last_value"].copy_(agent.value(obs, reset_hidden(hidden, starts))[0])
+    stats.update({f"blowups_{name}": n for name, n in zip(BLOWUP_CAUSES, blowup_causes.unbind())})
     stats["episode_sums"] = episode_sums
     stats["curriculum"] = info.get("curriculum", {})
     cursor = {"obs": obs, "hidden": hidden, "episode_start": starts, "ep_return": ep_return, "ep_length": ep_length}
