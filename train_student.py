@@ -96,6 +96,12 @@ class StudentCfg:
     # find the object. 0: no such head (docs/benchmarks.md, "An image head")
     image_aux_coef: float = 0.0
     std_weighted: bool = True  # weight imitation by 1/sigma_teacher^2 (DextrAH); False: plain MSE (rsl_rl)
+    # imitate the teacher's action as the env applies it, clamped to [-1, 1]: its action means are unbounded, and
+    # under the update-1448 teacher 20% of the arm's and 42% of the hand's lie outside, where a student already at
+    # the bound was still charged for the difference: 40% of the (1/sigma^2-weighted) imitation loss of the
+    # thirty-sixth session's students was such (docs/benchmarks.md, "Two students of the update-1448 teacher").
+    # False: the raw means, as every student before that session
+    label_clamp: bool = True
     action_noise: bool = True  # act with the student's own Gaussian noise (exploration around its mean)
     max_grad_norm: float = 1.0  # global gradient-norm clip, of the student and (separately) of the critic
     # --- PPO fine-tuning on top of the imitation (issue 5): everything below is unused while ppo_coef is 0 ---
@@ -124,9 +130,10 @@ class StudentCfg:
     net: StudentNetCfg = field(default_factory=StudentNetCfg)
     # what a saved run that lacks a field used (dataclass_from_dict fills them in): students saved before the camera
     # was levelled (2026-12-14) keep the aim they were trained with, the env's rule; students saved before the
-    # observed aux truth (2026-12-18) keep the present one
+    # observed aux truth (2026-12-18) keep the present one, and those saved before the clamped labels (2026-12-21)
+    # the raw ones
     PREDATED: typing.ClassVar[dict] = {"depth_camera_target": CatchEnvCfg.PREDATED["depth_camera_target"],
-                                       "aux_target": "now"}
+                                       "aux_target": "now", "label_clamp": False}
 
 
 def resolve(cfg: StudentCfg) -> StudentCfg:
@@ -310,7 +317,7 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
             buf["image_aux_target"][t] = env.obs_field(obs["policy"], "obj_pos")
             buf["image_aux_mask"][t] = env.obs_field(obs["policy"], "thrown")[:, 0] > 0.5
         label, h_t = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]}, h_t)
-        buf["label"][t] = label
+        buf["label"][t] = label.clamp(-1.0, 1.0) if cfg.label_clamp else label
         if critic is not None:
             for k in critic.keys:
                 buf["critic_obs"][k][t] = obs[k]

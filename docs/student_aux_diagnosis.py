@@ -14,6 +14,15 @@ Steps in the wait before a throw are left out.
 depth frame is as old as its other observations): the object's pixels in the true depth of that frame, counted as in
 docs/depth_visibility.py's object_pixels (against a second render with the object moved 50 m up), seen = at least 1. Two more renders
 a step: about twice the run time.
+
+--imitation also labels every step with the frozen teacher's deterministic action on the same worlds' privileged
+observations (as train_student.py's DAgger collection does) and prints, per subset, how far the student's action mean
+is from it: the RMS difference over the 6 arm and the 16 hand actions (action units, [-1, 1]), and the training
+imitation loss (each dimension's squared difference / sigma_teacher^2, the mean over dimensions) split into the arm's
+and the hand's shares of it; a row for the steps before the throw too (waiting: in training's loss, no effect on the
+world). The env clamps every action to [-1, 1], the teacher's action means are not: the last columns give the share
+of the teacher's action dimensions outside [-1, 1], and the RMS difference and the imitation loss of the two actions as
+the env applies them (both clamped).
 """
 import argparse
 import os
@@ -29,9 +38,10 @@ from depth_visibility import object_pixels  # noqa: E402  (docs/, this script's 
 from env import CatchEnv, MODE_NAMES  # noqa: E402
 from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
 from models import dataclass_from_dict, reset_hidden  # noqa: E402
-from train_student import AUX_TRUTH_OBS, StudentCfg  # noqa: E402
+from train_student import AUX_TRUTH_OBS, StudentCfg, load_teacher  # noqa: E402
 
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
+ARM_ACTIONS = 6  # the first actions drive the arm (env.py), the other 16 the hand
 
 
 def distance_bands(dist: torch.Tensor, sel: torch.Tensor):
@@ -48,11 +58,19 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--visibility", action="store_true", help="split each band by whether the object is in the frame")
+    p.add_argument("--imitation", action="store_true", help="the student's actions against the teacher's, per band")
+    p.add_argument("--teacher", default=None, help="with --imitation: the teacher (default: the one the student's "
+                   "run was distilled from, its StudentCfg.teacher)")
     a = p.parse_args()
     seed_everything(a.seed)
     policy = load_student(a.checkpoint, a.device)
     trained_on = dataclass_from_dict(StudentCfg, policy.trained_cfg).aux_target
     student = policy.student
+    teacher = teacher_std = None
+    if a.imitation:
+        teacher_path = a.teacher or dataclass_from_dict(StudentCfg, policy.trained_cfg).teacher
+        teacher, _ = load_teacher(teacher_path, a.device)
+        teacher_std = torch.exp(teacher._log_std()).detach()
     env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
     policy.check_env(env)
     obs = env.reset()
@@ -64,10 +82,16 @@ def main() -> None:
     seen = []  # per step: the object has a pixel in the frame the student was given
     hidden = student.initial_hidden(a.worlds, a.device)
     starts = torch.ones(a.worlds, dtype=torch.bool, device=a.device)
-    est, truth, mode, flying = [], [], [], []
+    h_teacher = teacher.initial_hidden(a.worlds, a.device) if teacher is not None else None
+    est, truth, mode, flying, acted, labels = [], [], [], [], [], []
     with torch.no_grad():
         for i in range(a.steps):
             hidden = reset_hidden(hidden, starts)
+            if teacher is not None:
+                h_teacher = reset_hidden(h_teacher, starts)
+                label, h_teacher = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]},
+                                                             h_teacher)
+                labels.append(label)
             action, aux, hidden = student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, hidden)
             target = env.obs_field(obs[AUX_TRUTH_OBS[trained_on]], "obj_minus_palm")
             if a.visibility:  # obs came from index i; its frame was rendered at i - latency
@@ -77,6 +101,7 @@ def main() -> None:
             if a.visibility:
                 pixels_at[i + 1] = object_pixels(env)
             est.append(aux[:, :3])
+            acted.append(action)
             truth.append(target)
             mode.append(info["mode"].long())
             flying.append(~info["waiting"])  # this step's action acted on a throw in flight or in the hand
@@ -85,6 +110,8 @@ def main() -> None:
     seen = torch.cat(seen) if a.visibility else None
     mode, flying = torch.cat(mode), torch.cat(flying)
     dist = truth.norm(dim=-1)
+    if teacher is not None:
+        imitation_table(torch.cat(acted), torch.cat(labels), teacher_std, dist, mode, flying)
     print(f"{a.checkpoint}: {int(flying.sum())} world-steps in flight ({a.worlds} worlds x {a.steps} steps); "
           f"truth: {trained_on} (StudentCfg.aux_target)")
     print(f"{'subset':<24}{'steps':>7}  {'RMS error x/y/z (m)':>22}  {'spread of truth x/y/z (m)':>27}")
@@ -106,6 +133,45 @@ def main() -> None:
             if a.visibility:
                 row("    in the frame", in_band & seen)
                 row("    not in it", in_band & ~seen)
+
+
+def imitation_table(action: torch.Tensor, label: torch.Tensor, teacher_std: torch.Tensor, dist: torch.Tensor,
+                    mode: torch.Tensor, flying: torch.Tensor) -> None:
+    """The student's action means (M, A) against the teacher's labels (M, A), per subset (--imitation)."""
+    diff = action - label
+    weighted = diff.square() / teacher_std.square()  # training's imitation loss per dimension
+    print(f"imitation: the student's action mean - the teacher's (sigma_teacher arm "
+          f"{'/'.join(f'{v:.2f}' for v in teacher_std[:ARM_ACTIONS].tolist())}, hand mean "
+          f"{teacher_std[ARM_ACTIONS:].mean():.2f})")
+    print(f"{'subset':<24}{'steps':>7}  {'RMS arm/hand':>13}  {'loss':>6}  {'arm share':>9}  {'hand share':>10}  "
+          f"{'teacher outside [-1,1] arm/hand':>31}  {'RMS applied arm/hand':>20}  {'loss applied':>12}")
+    applied = action.clamp(-1.0, 1.0) - label.clamp(-1.0, 1.0)
+    outside = label.abs() > 1.0
+
+    def row(name: str, sel: torch.Tensor) -> None:
+        n = int(sel.sum())
+        if n < 2:
+            return
+        arm_rms = diff[sel][:, :ARM_ACTIONS].square().mean().sqrt()
+        hand_rms = diff[sel][:, ARM_ACTIONS:].square().mean().sqrt()
+        per_dim = weighted[sel].mean(0)
+        loss = per_dim.mean()
+        arm_share = per_dim[:ARM_ACTIONS].sum() / per_dim.sum()
+        out_arm = outside[sel][:, :ARM_ACTIONS].float().mean()
+        out_hand = outside[sel][:, ARM_ACTIONS:].float().mean()
+        app_arm = applied[sel][:, :ARM_ACTIONS].square().mean().sqrt()
+        app_hand = applied[sel][:, ARM_ACTIONS:].square().mean().sqrt()
+        app_loss = (applied[sel].square() / teacher_std.square()).mean()
+        print(f"{name:<24}{n:>7}  {f'{arm_rms:.3f}/{hand_rms:.3f}':>13}  {loss:>6.2f}  {arm_share:>9.0%}  "
+              f"{1 - arm_share:>10.0%}  {f'{out_arm:.0%}/{out_hand:.0%}':>31}  {f'{app_arm:.3f}/{app_hand:.3f}':>20}  {app_loss:>12.2f}")
+
+    row("all", torch.ones_like(flying))
+    row("waiting", ~flying)
+    row("thrown", flying)
+    for m, name in enumerate(MODE_NAMES):
+        row(name, flying & (mode == m))
+        for band, in_band in distance_bands(dist, flying & (mode == m)):
+            row(f"  {name} {band}", in_band)
 
 
 if __name__ == "__main__":

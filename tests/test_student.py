@@ -203,6 +203,37 @@ def test_dagger_labels_come_from_the_teacher_and_the_student_drives(depth_env_sm
     assert buf["depth"].float().max() <= env.cfg.depth_far and buf["depth"].float().min() >= env.cfg.depth_near - 0.05
 
 
+@pytest.mark.parametrize("label_clamp", [True, False])
+def test_the_student_imitates_the_teachers_action_as_the_env_applies_it(depth_env_small, label_clamp):
+    # the teacher's action means are unbounded and the env clamps every action to [-1, 1]: a label past the bound
+    # would charge a student already at it for a difference the robot never sees
+    env = depth_env_small
+    cfg = small_cfg(action_noise=False, label_clamp=label_clamp)
+    student = StudentPolicy(env.obs_dims, env.num_actions, StudentNetCfg(rnn_hidden=32, mlp_hidden=(32,)))
+    teacher = ConstantTeacher(2.5)
+    T, N = cfg.horizon, cfg.num_envs
+    buf = {"depth": torch.zeros(T, N, *env.obs_dims["depth"], dtype=torch.float16),
+           "proprio": torch.zeros(T, N, env.obs_dims["proprio"]), "starts": torch.zeros(T, N, dtype=torch.bool),
+           "label": torch.zeros(T, N, env.num_actions), "aux_target": torch.zeros(T, N, 3),
+           "h0": torch.zeros(T // cfg.seq_len, 1, N, 32)}
+    cursor = {"obs": env.reset(), "h_student": student.initial_hidden(N), "h_teacher": teacher.initial_hidden(N),
+              "starts": torch.ones(N, dtype=torch.bool)}
+    ts.collect(env, student, teacher, buf, cursor, cfg)
+    assert torch.equal(buf["label"], torch.full_like(buf["label"], 1.0 if label_clamp else 2.5))
+    # a student at the bound has nothing left to learn from a clamped label
+    teacher_std = torch.full((env.num_actions,), 0.2)
+    at_bound = torch.ones_like(buf["label"])
+    _, imitation, _ = ts.distill_loss(at_bound, torch.zeros(T, N, 3), buf, teacher_std, cfg)
+    assert (float(imitation) == 0.0) == label_clamp
+
+
+def test_a_student_saved_before_the_clamped_labels_keeps_the_raw_ones():
+    from models import dataclass_from_dict
+
+    assert dataclass_from_dict(ts.StudentCfg, {}).label_clamp is False  # a saved config without the field
+    assert ts.StudentCfg().label_clamp is True
+
+
 class TruthRecordingEnv:
     """The env, keeping each observation's noise-free, undelayed object minus palm (the "now" aux truth)."""
 
