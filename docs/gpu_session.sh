@@ -19,6 +19,12 @@
 # results/teacher_train/results.md -newer $JOB/.teacher_done`): the tracked tree already holds an older one there.
 # After a machine is taken back, resume on the next one from the last checkpoint a poll brought back, carried in as a
 # run folder (TEACHER_RESUME=runs/<name> holding checkpoint.pt and progress.csv: the optimiser comes with it).
+# Two student-only sessions can share one card (the thirty-sixth session's A/B: 35,700 env-steps/s each at 2048
+# worlds, 71,400 together, against 53,300 for one alone, H200): unpack the kernel cache first (WARP_CACHE_TAR left
+# unset in both), then start each in the background with its own JOB and COPY_TO, e.g.
+#     JOB=/tmp/jobA COPY_TO=/tmp/repoA TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="..." setsid nohup bash docs/gpu_session.sh ... &
+#     JOB=/tmp/jobB COPY_TO=/tmp/repoB TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="... --other" setsid nohup bash ... &
+# and poll both: each run's files are under its COPY_TO (runs/student/), its log under its JOB.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh

@@ -22,9 +22,14 @@ imitation loss (each dimension's squared difference / sigma_teacher^2, the mean 
 and the hand's shares of it; a row for the steps before the throw too (waiting: in training's loss, no effect on the
 world). The env clamps every action to [-1, 1], the teacher's action means are not: the last columns give the share
 of the teacher's action dimensions outside [-1, 1], and the RMS difference and the imitation loss of the two actions as
-the env applies them (both clamped).
+the env applies them (both clamped). Then, over consecutive thrown steps of one episode, how much each applied action
+changes from one step to the next, and the student's RMS gap to the teacher's applied action against its gap to a
+centred 5-step running mean of it (how much of the gap is the teacher's step-to-step jitter, which the student's
+smoother actions could not follow). --no-obs-noise zeroes every observation noise of the env (CatchEnvCfg.noise_*
+but the start pose): run with and without it to see how much of that jitter the noise makes.
 """
 import argparse
+import dataclasses
 import os
 import sys
 
@@ -42,6 +47,9 @@ from train_student import AUX_TRUTH_OBS, StudentCfg, load_teacher  # noqa: E402
 
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
 ARM_ACTIONS = 6  # the first actions drive the arm (env.py), the other 16 the hand
+SMOOTH_STEPS = 5  # the centred running mean of the teacher's applied actions that --imitation compares with
+OBS_NOISE = ("noise_obj_pos", "noise_obj_rot", "noise_obj_vel", "noise_obj_angvel", "noise_ee_pos", "noise_joint_pos",
+             "noise_joint_vel")  # CatchEnvCfg's observation noise (std devs), zeroed by --no-obs-noise
 
 
 def distance_bands(dist: torch.Tensor, sel: torch.Tensor):
@@ -59,6 +67,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--visibility", action="store_true", help="split each band by whether the object is in the frame")
     p.add_argument("--imitation", action="store_true", help="the student's actions against the teacher's, per band")
+    p.add_argument("--no-obs-noise", action="store_true", help="every observation noise of the env at zero")
     p.add_argument("--teacher", default=None, help="with --imitation: the teacher (default: the one the student's "
                    "run was distilled from, its StudentCfg.teacher)")
     a = p.parse_args()
@@ -71,7 +80,10 @@ def main() -> None:
         teacher_path = a.teacher or dataclass_from_dict(StudentCfg, policy.trained_cfg).teacher
         teacher, _ = load_teacher(teacher_path, a.device)
         teacher_std = torch.exp(teacher._log_std()).detach()
-    env = CatchEnv(a.worlds, a.device, make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy))
+    env_cfg = make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy)
+    if a.no_obs_noise:
+        env_cfg = dataclasses.replace(env_cfg, **{k: 0.0 for k in OBS_NOISE})
+    env = CatchEnv(a.worlds, a.device, env_cfg)
     policy.check_env(env)
     obs = env.reset()
     # index k: the object's pixels in the frame rendered by reset (k = 0) or by step k
@@ -83,10 +95,11 @@ def main() -> None:
     hidden = student.initial_hidden(a.worlds, a.device)
     starts = torch.ones(a.worlds, dtype=torch.bool, device=a.device)
     h_teacher = teacher.initial_hidden(a.worlds, a.device) if teacher is not None else None
-    est, truth, mode, flying, acted, labels = [], [], [], [], [], []
+    est, truth, mode, flying, acted, labels, began = [], [], [], [], [], [], []
     with torch.no_grad():
         for i in range(a.steps):
             hidden = reset_hidden(hidden, starts)
+            began.append(starts.clone())  # an episode begins at this step
             if teacher is not None:
                 h_teacher = reset_hidden(h_teacher, starts)
                 label, h_teacher = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]},
@@ -112,6 +125,7 @@ def main() -> None:
     dist = truth.norm(dim=-1)
     if teacher is not None:
         imitation_table(torch.cat(acted), torch.cat(labels), teacher_std, dist, mode, flying)
+        smoothness_table(torch.stack(acted), torch.stack(labels), torch.stack(began), flying.view(a.steps, a.worlds))
     print(f"{a.checkpoint}: {int(flying.sum())} world-steps in flight ({a.worlds} worlds x {a.steps} steps); "
           f"truth: {trained_on} (StudentCfg.aux_target)")
     print(f"{'subset':<24}{'steps':>7}  {'RMS error x/y/z (m)':>22}  {'spread of truth x/y/z (m)':>27}")
@@ -172,6 +186,25 @@ def imitation_table(action: torch.Tensor, label: torch.Tensor, teacher_std: torc
         row(name, flying & (mode == m))
         for band, in_band in distance_bands(dist, flying & (mode == m)):
             row(f"  {name} {band}", in_band)
+
+
+def smoothness_table(action: torch.Tensor, label: torch.Tensor, began: torch.Tensor, flying: torch.Tensor) -> None:
+    """Step-to-step change of the applied actions (T, W, A) over consecutive thrown steps of one episode, and the
+    student's gap to the teacher's applied action and to its centred running mean (--imitation)."""
+    student, teacher = action.clamp(-1.0, 1.0), label.clamp(-1.0, 1.0)
+    consecutive = flying[1:] & flying[:-1] & ~began[1:]
+
+    def rms(x: torch.Tensor) -> str:
+        return f"{x[..., :ARM_ACTIONS].square().mean().sqrt():.3f}/{x[..., ARM_ACTIONS:].square().mean().sqrt():.3f}"
+
+    # running mean over time within each world (an episode's edges and the waits are averaged in: they are few)
+    T, W, A = teacher.shape
+    smooth = torch.nn.functional.avg_pool1d(teacher.permute(1, 2, 0).reshape(W * A, 1, T), SMOOTH_STEPS, 1,
+                                            SMOOTH_STEPS // 2, count_include_pad=False).reshape(W, A, T).permute(2, 0, 1)
+    print(f"applied actions over {int(consecutive.sum())} consecutive thrown steps, RMS arm/hand: step-to-step change "
+          f"student {rms((student[1:] - student[:-1])[consecutive])}, teacher {rms((teacher[1:] - teacher[:-1])[consecutive])}; "
+          f"student - teacher {rms((student - teacher)[flying])}, student - the teacher's {SMOOTH_STEPS}-step running "
+          f"mean {rms((student - smooth)[flying])}, the teacher - its running mean {rms((teacher - smooth)[flying])}")
 
 
 if __name__ == "__main__":
