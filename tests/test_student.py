@@ -177,6 +177,18 @@ def depth_env_small(tmp_path_factory):
     return env
 
 
+def dagger_buffer_and_cursor(env, cfg, student, teacher):
+    """An empty DAgger rollout buffer for a 32-unit GRU student, and the cursor collect() starts from: the env reset."""
+    T, N = cfg.horizon, cfg.num_envs
+    buf = {"depth": torch.zeros(T, N, *env.obs_dims["depth"], dtype=torch.float16),
+           "proprio": torch.zeros(T, N, env.obs_dims["proprio"]), "starts": torch.zeros(T, N, dtype=torch.bool),
+           "label": torch.zeros(T, N, env.num_actions), "aux_target": torch.zeros(T, N, 3),
+           "h0": torch.zeros(T // cfg.seq_len, 1, N, 32)}
+    cursor = {"obs": env.reset(), "h_student": student.initial_hidden(N), "h_teacher": teacher.initial_hidden(N),
+              "starts": torch.ones(N, dtype=torch.bool)}
+    return buf, cursor
+
+
 def test_dagger_labels_come_from_the_teacher_and_the_student_drives(depth_env_small):
     env = depth_env_small
     cfg = small_cfg(action_noise=False)
@@ -184,14 +196,8 @@ def test_dagger_labels_come_from_the_teacher_and_the_student_drives(depth_env_sm
     with torch.no_grad():  # a student that pushes every joint the other way from the teacher
         student.action_mean.bias.fill_(-0.5)
     teacher = ConstantTeacher(0.3)
-    T, N = cfg.horizon, cfg.num_envs
-    buf = {"depth": torch.zeros(T, N, *env.obs_dims["depth"], dtype=torch.float16),
-           "proprio": torch.zeros(T, N, env.obs_dims["proprio"]), "starts": torch.zeros(T, N, dtype=torch.bool),
-           "label": torch.zeros(T, N, env.num_actions), "aux_target": torch.zeros(T, N, 3),
-           "h0": torch.zeros(T // cfg.seq_len, 1, N, 32)}
-    obs = env.reset()
-    cursor = {"obs": obs, "h_student": student.initial_hidden(N), "h_teacher": teacher.initial_hidden(N),
-              "starts": torch.ones(N, dtype=torch.bool)}
+    N = cfg.num_envs
+    buf, cursor = dagger_buffer_and_cursor(env, cfg, student, teacher)
     ts.collect(env, student, teacher, buf, cursor, cfg)
     assert torch.equal(buf["label"], torch.full_like(buf["label"], 0.3))
     # the env was stepped with the student's action (the env keeps the last action it was given)
@@ -212,12 +218,7 @@ def test_the_student_imitates_the_teachers_action_as_the_env_applies_it(depth_en
     student = StudentPolicy(env.obs_dims, env.num_actions, StudentNetCfg(rnn_hidden=32, mlp_hidden=(32,)))
     teacher = ConstantTeacher(2.5)
     T, N = cfg.horizon, cfg.num_envs
-    buf = {"depth": torch.zeros(T, N, *env.obs_dims["depth"], dtype=torch.float16),
-           "proprio": torch.zeros(T, N, env.obs_dims["proprio"]), "starts": torch.zeros(T, N, dtype=torch.bool),
-           "label": torch.zeros(T, N, env.num_actions), "aux_target": torch.zeros(T, N, 3),
-           "h0": torch.zeros(T // cfg.seq_len, 1, N, 32)}
-    cursor = {"obs": env.reset(), "h_student": student.initial_hidden(N), "h_teacher": teacher.initial_hidden(N),
-              "starts": torch.ones(N, dtype=torch.bool)}
+    buf, cursor = dagger_buffer_and_cursor(env, cfg, student, teacher)
     ts.collect(env, student, teacher, buf, cursor, cfg)
     assert torch.equal(buf["label"], torch.full_like(buf["label"], 1.0 if label_clamp else 2.5))
     # a student at the bound has nothing left to learn from a clamped label
