@@ -107,7 +107,8 @@ class StudentCfg:
     # --- PPO fine-tuning on top of the imitation (issue 5): everything below is unused while ppo_coef is 0 ---
     ppo_coef: float = 0.0  # weight of the clipped PPO surrogate added to the imitation loss; 0 = pure DAgger
     # imitation-only updates before the surrogate may join; once on, it stays on (saved in the checkpoint). 50 is a
-    # guess (2.5x the lr warm-up): there is no GPU distillation curve yet
+    # guess (2.5x the lr warm-up); the GPU students' catches rose until about update 400-500 (docs/benchmarks.md,
+    # "Two students of the update-1448 teacher"), so a run resumed from a converged one may start it at once
     ppo_start_update: int = 50
     # and the surrogate waits until the imitation loss's running mean (decay 0.9 per update) is at most this (units
     # of loss/imitation); None: the update count alone decides
