@@ -97,8 +97,8 @@ class StudentCfg:
     image_aux_coef: float = 0.0
     std_weighted: bool = True  # weight imitation by 1/sigma_teacher^2 (DextrAH); False: plain MSE (rsl_rl)
     # imitate the teacher's action as the env applies it, clamped to [-1, 1]: its action means are unbounded, and
-    # under the update-1448 teacher 20% of the arm's and 42% of the hand's lie outside, where a student already at
-    # the bound was still charged for the difference: 40% of the (1/sigma^2-weighted) imitation loss of the
+    # under the update-1448 teacher a fifth of the arm's and two fifths of the hand's lie outside, where a student
+    # already at the bound was still charged for the difference: ~40% of the (1/sigma^2-weighted) imitation loss of the
     # thirty-sixth session's students was such (docs/benchmarks.md, "Two students of the update-1448 teacher").
     # False: the raw means, as every student before that session
     label_clamp: bool = True

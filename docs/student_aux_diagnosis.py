@@ -177,7 +177,8 @@ def imitation_table(action: torch.Tensor, label: torch.Tensor, teacher_std: torc
         app_hand = applied[sel][:, ARM_ACTIONS:].square().mean().sqrt()
         app_loss = (applied[sel].square() / teacher_std.square()).mean()
         print(f"{name:<24}{n:>7}  {f'{arm_rms:.3f}/{hand_rms:.3f}':>13}  {loss:>6.2f}  {arm_share:>9.0%}  "
-              f"{1 - arm_share:>10.0%}  {f'{out_arm:.0%}/{out_hand:.0%}':>31}  {f'{app_arm:.3f}/{app_hand:.3f}':>20}  {app_loss:>12.2f}")
+              f"{1 - arm_share:>10.0%}  {f'{out_arm:.0%}/{out_hand:.0%}':>31}  {f'{app_arm:.3f}/{app_hand:.3f}':>20}  "
+              f"{app_loss:>12.2f}")
 
     row("all", torch.ones_like(flying))
     row("waiting", ~flying)
@@ -201,10 +202,12 @@ def smoothness_table(action: torch.Tensor, label: torch.Tensor, began: torch.Ten
     T, W, A = teacher.shape
     smooth = torch.nn.functional.avg_pool1d(teacher.permute(1, 2, 0).reshape(W * A, 1, T), SMOOTH_STEPS, 1,
                                             SMOOTH_STEPS // 2, count_include_pad=False).reshape(W, A, T).permute(2, 0, 1)
+    change_student = rms((student[1:] - student[:-1])[consecutive])
+    change_teacher = rms((teacher[1:] - teacher[:-1])[consecutive])
     print(f"applied actions over {int(consecutive.sum())} consecutive thrown steps, RMS arm/hand: step-to-step change "
-          f"student {rms((student[1:] - student[:-1])[consecutive])}, teacher {rms((teacher[1:] - teacher[:-1])[consecutive])}; "
-          f"student - teacher {rms((student - teacher)[flying])}, student - the teacher's {SMOOTH_STEPS}-step running "
-          f"mean {rms((student - smooth)[flying])}, the teacher - its running mean {rms((teacher - smooth)[flying])}")
+          f"student {change_student}, teacher {change_teacher}; student - teacher {rms((student - teacher)[flying])}, "
+          f"student - the teacher's {SMOOTH_STEPS}-step running mean {rms((student - smooth)[flying])}, the teacher - "
+          f"its running mean {rms((teacher - smooth)[flying])}")
 
 
 if __name__ == "__main__":
