@@ -40,7 +40,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 wp.config.enable_backward = False
 
 from depth_visibility import object_pixels  # noqa: E402  (docs/, this script's own folder)
-from env import CatchEnv, MODE_NAMES  # noqa: E402
+from env import CatchEnv, CatchEnvCfg, MODE_NAMES  # noqa: E402
 from evaluate import EvalArgs, load_student, make_env_cfg, seed_everything  # noqa: E402
 from models import dataclass_from_dict, reset_hidden  # noqa: E402
 from train_student import AUX_TRUTH_OBS, StudentCfg, load_teacher  # noqa: E402
@@ -48,8 +48,9 @@ from train_student import AUX_TRUTH_OBS, StudentCfg, load_teacher  # noqa: E402
 DIST_BANDS_M = (0.0, 0.3, 0.6, 1.2, 3.0)  # true |object - palm|, m
 ARM_ACTIONS = 6  # the first actions drive the arm (env.py), the other 16 the hand
 SMOOTH_STEPS = 5  # the centred running mean of the teacher's applied actions that --imitation compares with
-OBS_NOISE = ("noise_obj_pos", "noise_obj_rot", "noise_obj_vel", "noise_obj_angvel", "noise_ee_pos", "noise_joint_pos",
-             "noise_joint_vel")  # CatchEnvCfg's observation noise (std devs), zeroed by --no-obs-noise
+# CatchEnvCfg's observation noise (std devs), zeroed by --no-obs-noise: its noise_* fields but the start pose's
+OBS_NOISE = tuple(f.name for f in dataclasses.fields(CatchEnvCfg) if f.name.startswith("noise_")
+                  and f.name != "noise_start_pose")
 
 
 def distance_bands(dist: torch.Tensor, sel: torch.Tensor):
@@ -73,11 +74,12 @@ def main() -> None:
     a = p.parse_args()
     seed_everything(a.seed)
     policy = load_student(a.checkpoint, a.device)
-    trained_on = dataclass_from_dict(StudentCfg, policy.trained_cfg).aux_target
+    trained_cfg = dataclass_from_dict(StudentCfg, policy.trained_cfg)
+    trained_on = trained_cfg.aux_target
     student = policy.student
     teacher = teacher_std = None
     if a.imitation:
-        teacher_path = a.teacher or dataclass_from_dict(StudentCfg, policy.trained_cfg).teacher
+        teacher_path = a.teacher or trained_cfg.teacher
         teacher, _ = load_teacher(teacher_path, a.device)
         teacher_std = torch.exp(teacher._log_std()).detach()
     env_cfg = make_env_cfg(EvalArgs(seed=a.seed), "train", policy=policy)
