@@ -103,6 +103,11 @@ class StudentCfg:
     # False: the raw means, as every student before that session
     label_clamp: bool = True
     action_noise: bool = True  # act with the student's own Gaussian noise (exploration around its mean)
+    # sigma of that noise (action units), overriding exp(student.log_std): the log std is untrained without the PPO
+    # term and stays at StudentNetCfg.init_log_std (-1: sigma 0.37, two to three times the teacher's 0.11-0.19 on the
+    # arm), and a resumed student keeps its saved one; this sets it for any run (rsl_rl's distillation acts with 0.1).
+    # None: the network's own. Not with ppo_coef > 0 (the surrogate's log-probs are the network's)
+    action_std: float | None = None
     max_grad_norm: float = 1.0  # global gradient-norm clip, of the student and (separately) of the critic
     # --- PPO fine-tuning on top of the imitation (issue 5): everything below is unused while ppo_coef is 0 ---
     ppo_coef: float = 0.0  # weight of the clipped PPO surrogate added to the imitation loss; 0 = pure DAgger
@@ -159,6 +164,9 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
         cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, image_aux=True))
     if cfg.ppo_coef > 0 and not cfg.action_noise:
         raise ValueError("ppo_coef > 0 needs action_noise: the PPO surrogate is over the student's sampled actions")
+    if cfg.action_std is not None and (cfg.action_std <= 0 or cfg.ppo_coef > 0):
+        raise ValueError(f"action_std must be > 0 (action_noise False acts with the mean) and is not for ppo_coef > 0 "
+                         f"(its log-probs are under the network's own sigma), got {cfg.action_std}")
     return cfg
 
 
@@ -325,7 +333,8 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
             value, h_c = critic.value(obs, h_c)
             buf["values"][t] = value
         mean, _, h_s = student.step(obs, h_s)
-        action = mean + torch.exp(student.log_std) * torch.randn_like(mean) if cfg.action_noise else mean
+        noise_std = torch.exp(student.log_std) if cfg.action_std is None else cfg.action_std
+        action = mean + noise_std * torch.randn_like(mean) if cfg.action_noise else mean
         obs, reward, done, info = env.step(action.clamp(-1.0, 1.0))
         if critic is not None:
             buf["actions"][t] = action

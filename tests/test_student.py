@@ -209,6 +209,30 @@ def test_dagger_labels_come_from_the_teacher_and_the_student_drives(depth_env_sm
     assert buf["depth"].float().max() <= env.cfg.depth_far and buf["depth"].float().min() >= env.cfg.depth_near - 0.05
 
 
+def test_action_std_sets_the_students_exploration_noise(depth_env_small):
+    # the student's log std is untrained without the PPO term (sigma 0.37 from init_log_std -1, kept by a resume):
+    # action_std is how a run acts with less noise, a resumed one included
+    env = depth_env_small
+
+    def spread_around_the_mean(**kw):
+        cfg = small_cfg(**kw)
+        torch.manual_seed(0)
+        student = StudentPolicy(env.obs_dims, env.num_actions, StudentNetCfg(rnn_hidden=32, mlp_hidden=(32,)))
+        with torch.no_grad():  # a mean near -0.5 on every action, inside the clamp even with the default noise
+            student.action_mean.weight.zero_()
+            student.action_mean.bias.fill_(-0.5)
+        buf, cursor = dagger_buffer_and_cursor(env, cfg, student, ConstantTeacher(0.3))
+        ts.collect(env, student, ConstantTeacher(0.3), buf, cursor, cfg)
+        return float((env.prev_action + 0.5).square().mean().sqrt())  # the last action the env was given
+
+    assert 0.25 < spread_around_the_mean() < 0.5  # exp(-1) = 0.37
+    assert 0.03 < spread_around_the_mean(action_std=0.05) < 0.08
+    with pytest.raises(ValueError, match="action_std"):
+        small_cfg(action_std=0.1, ppo_coef=0.1)
+    with pytest.raises(ValueError, match="action_std"):
+        small_cfg(action_std=0.0)
+
+
 @pytest.mark.parametrize("label_clamp", [True, False])
 def test_the_student_imitates_the_teachers_action_as_the_env_applies_it(depth_env_small, label_clamp):
     # the teacher's action means are unbounded and the env clamps every action to [-1, 1]: a label past the bound
