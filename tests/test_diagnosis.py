@@ -1,0 +1,63 @@
+"""docs/student_aux_diagnosis.py --imitation: its tables say what they claim (the numbers the student notes quote).
+
+The tables are arithmetic over recorded actions, so they are checked on actions built to have known answers: a student
+that matches the teacher's action as the env applies it has no applied gap, however far past the clamp the teacher's
+means go, and a teacher that moves by a known step every step reads that step as its step-to-step change."""
+
+import os
+import re
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs"))
+import student_aux_diagnosis as diag  # noqa: E402
+
+ACTIONS = 22  # 6 arm + 16 hand
+
+
+def table_row(text: str, name: str) -> list[str]:
+    line = next(line for line in text.splitlines() if line.startswith(name + " "))
+    return line[len(name):].split()
+
+
+def test_imitation_table_separates_what_the_clamp_hides(capsys):
+    torch.manual_seed(0)
+    M = 400
+    label = torch.rand(M, ACTIONS) * 1.6 - 0.8  # inside the clamp...
+    label[:, 0] = 2.0  # ...but for one arm dimension past it
+    label[:, 10] = -3.0  # and one hand dimension
+    action = label.clamp(-1.0, 1.0)  # the student does exactly what the env applies of the teacher
+    teacher_std = torch.full((ACTIONS,), 0.5)
+    dist = torch.linspace(0.05, 2.5, M)
+    mode = torch.arange(M) % 2
+    flying = torch.ones(M, dtype=torch.bool)
+    diag.imitation_table(action, label, teacher_std, dist, mode, flying)
+    row = table_row(capsys.readouterr().out, "all")
+    steps, rms, loss, arm_share, hand_share, outside, rms_applied, loss_applied = row
+    assert int(steps) == M
+    arm_rms, hand_rms = map(float, rms.split("/"))
+    assert abs(arm_rms - (1.0 / 6) ** 0.5) < 1e-3  # one arm dim off by 1 of 6
+    assert abs(hand_rms - (4.0 / 16) ** 0.5) < 1e-3  # one hand dim off by 2 of 16
+    assert abs(float(loss) - (1 + 4) / 0.25 / ACTIONS) < 0.01  # squared gap / sigma^2, mean over dims
+    assert arm_share == "20%" and hand_share == "80%"
+    out_arm, out_hand = (int(v.rstrip("%")) for v in outside.split("/"))
+    assert out_arm == round(100 / 6) and out_hand == round(100 / 16)
+    assert rms_applied == "0.000/0.000" and float(loss_applied) == 0.0
+
+
+def test_smoothness_table_reads_a_known_step(capsys):
+    T, W = 40, 3
+    ramp = (torch.arange(T, dtype=torch.float32) * 0.01 - 0.2).view(T, 1, 1).expand(T, W, ACTIONS)
+    teacher = ramp.clone()
+    student = torch.zeros(T, W, ACTIONS)  # still
+    began = torch.zeros(T, W, dtype=torch.bool)
+    began[0] = True
+    flying = torch.ones(T, W, dtype=torch.bool)
+    diag.smoothness_table(student, teacher, began, flying)
+    out = capsys.readouterr().out
+    change = re.search(r"step-to-step change student (\S+), teacher (\S+);", out)
+    assert change.group(1) == "0.000/0.000" and change.group(2) == "0.010/0.010"
+    # a ramp is its own centred running mean away from the ends: the teacher's gap to it is small, the student's not
+    gap_to_mean = re.search(r"the teacher - its running mean (\S+)", out).group(1)
+    assert all(float(v) < 0.005 for v in gap_to_mean.split("/"))
