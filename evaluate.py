@@ -102,6 +102,10 @@ class EvalArgs:
     record: str | None = None  # save the shown worlds' episodes to this .npz (viewer.replay plays them)
     replay: str | None = None  # play a --record file back in the viewer and exit (nothing is evaluated)
     test: bool = False  # assert finite observations/actions, finished benchmark tosses, consistent counts
+    # sigma (action units) of Gaussian noise added to the policy's actions before the env's clamp: a diagnosis, the
+    # policy as its training drives the worlds (a student's DAgger collection acts with train_student.py's action
+    # noise, sigma 0.37 unless StudentCfg.action_std says otherwise); 0: the protocol (deterministic actions)
+    action_noise: float = 0.0
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -312,6 +316,25 @@ class ScriptedCatcher:
 
 def load_scripted(path: str, device) -> ScriptedCatcher:
     return ScriptedCatcher()  # no checkpoint: --checkpoint is ignored
+
+
+class NoisyPolicy:
+    """A policy acting with Gaussian noise of std sigma on every action, clamped to [-1, 1] as the env would
+    (--action-noise). Its own generator, so the tosses and the env's randomisation are the noiseless run's."""
+
+    def __init__(self, policy, sigma: float, seed: int = 0):
+        self.policy, self.sigma, self.seed = policy, float(sigma), seed
+        self.gen = None
+
+    def __getattr__(self, name):  # path, check_env, ...: the wrapped policy's
+        return getattr(self.policy, name)
+
+    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        action = self.policy(obs, env, starts)
+        if self.gen is None:
+            self.gen = torch.Generator(device=action.device).manual_seed(self.seed + 104729)
+        noise = torch.randn(action.shape, generator=self.gen, device=action.device, dtype=action.dtype)
+        return (action + self.sigma * noise).clamp(-1.0, 1.0)
 
 
 POLICY_LOADERS = {"teacher": load_teacher, "student": load_student, "still": load_still, "scripted": load_scripted}
@@ -749,7 +772,10 @@ def write_markdown(res: dict, path: str) -> None:
              + ("" if meta.get("throw_stage", 1.0) >= 1.0 else
                 f" **Throws of curriculum stage {meta['throw_stage']:g}** (easier than the protocol's full ranges).")
              + ("" if meta.get("overhand_share", protocol_share) == protocol_share else
-                f" **Overhand share {meta['overhand_share']:g}** (the protocol's is {protocol_share:g})."), "",
+                f" **Overhand share {meta['overhand_share']:g}** (the protocol's is {protocol_share:g}).")
+             + ("" if not meta.get("action_noise") else
+                f" **Actions with Gaussian noise, sigma {meta['action_noise']:g}** (the protocol's are deterministic)."),
+             "",
              f"**Success: {_pct(rate_entry(res['successes'], res['episodes']))}** "
              f"({res['successes']} / {res['episodes']})", ""]
 
@@ -1180,6 +1206,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.policy not in POLICY_LOADERS:
         print(f"error: --policy must be one of {sorted(POLICY_LOADERS)}, got {args.policy!r}", file=sys.stderr)
         return 2
+    if not args.action_noise >= 0.0:
+        print(f"error: --action-noise must be >= 0 (a std, action units), got {args.action_noise!r}", file=sys.stderr)
+        return 2
     for flag, value in (("--throw-stage", args.throw_stage), ("--overhand-share", args.overhand_share)):
         if value is not None and not 0.0 <= value <= 1.0:
             print(f"error: {flag} must be in [0, 1], got {value!r}", file=sys.stderr)
@@ -1226,6 +1255,8 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.action_noise > 0:
+        policy = NoisyPolicy(policy, args.action_noise, args.seed)
     if args.video_only:
         print("wrote " + record_video(policy, env, args.video, args.video_worlds, args.video_episodes,
                                       tuple(args.video_size)))
@@ -1238,7 +1269,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": shlex.join(["python", "evaluate.py"] + argv), "device": device,
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
-            "manifest": args.manifest or "assets/objects/manifest.json"}
+            "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,
                        viewer=live, meta=meta)

@@ -470,3 +470,22 @@ def test_still_baseline_needs_no_checkpoint_and_holds_the_start_pose(manifest, e
     assert (~ended).any()
     drift = (ev_env.q[:, :6] - arm_start).abs().amax(dim=1)[~ended]
     assert (drift < 0.02).all(), drift
+
+
+def test_action_noise_acts_around_the_policy_reproducibly(capsys):
+    # --action-noise: the policy as its training drives the worlds (a DAgger student acts with noise); the noise has
+    # the sigma asked for, stays inside the env's clamp, and repeats with the seed
+    env = type("Env", (), {"num_envs": 64, "num_actions": 22})()
+    starts = torch.zeros(env.num_envs, dtype=torch.bool)
+
+    def actions(seed: int) -> torch.Tensor:
+        noisy = ev.NoisyPolicy(ev.StillPolicy(), 0.2, seed)
+        assert noisy.path == ev.StillPolicy.path  # the wrapped policy's attributes
+        return torch.stack([noisy({}, env, starts) for _ in range(3)])
+
+    a = actions(0)
+    assert abs(float(a.square().mean().sqrt()) - 0.2) < 0.01 and float(a.abs().max()) <= 1.0
+    assert torch.equal(a, actions(0)) and not torch.equal(a, actions(1))
+    assert not torch.equal(a[0], a[1])  # fresh noise every step
+    assert ev.main(["--policy", "still", "--action-noise", "-0.1", "--device", "cpu"]) == 2
+    assert "--action-noise must be >= 0" in capsys.readouterr().err
