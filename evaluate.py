@@ -320,7 +320,7 @@ def load_scripted(path: str, device) -> ScriptedCatcher:
 
 class NoisyPolicy:
     """A policy acting with Gaussian noise of std sigma on every action, clamped to [-1, 1] as the env would
-    (--action-noise). Its own generator, so the tosses and the env's randomisation are the noiseless run's."""
+    (--action-noise). Its own generator: the noise takes no draws from torch's global stream."""
 
     def __init__(self, policy, sigma: float, seed: int = 0):
         self.policy, self.sigma, self.seed = policy, float(sigma), seed
