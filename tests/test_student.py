@@ -221,8 +221,9 @@ def test_action_std_sets_the_students_exploration_noise(depth_env_small):
         with torch.no_grad():  # a mean near -0.5 on every action, inside the clamp even with the default noise
             student.action_mean.weight.zero_()
             student.action_mean.bias.fill_(-0.5)
-        buf, cursor = dagger_buffer_and_cursor(env, cfg, student, ConstantTeacher(0.3))
-        ts.collect(env, student, ConstantTeacher(0.3), buf, cursor, cfg)
+        teacher = ConstantTeacher(0.3)
+        buf, cursor = dagger_buffer_and_cursor(env, cfg, student, teacher)
+        ts.collect(env, student, teacher, buf, cursor, cfg)
         return float((env.prev_action + 0.5).square().mean().sqrt())  # the last action the env was given
 
     assert 0.25 < spread_around_the_mean() < 0.5  # exp(-1) = 0.37
