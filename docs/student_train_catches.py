@@ -1,0 +1,104 @@
+"""A student's catches in its own training env, counted as its training log counts them: with and without its noise.
+
+Run from the repository root (CPU is enough: about 22 minutes on 2 cores for 100 rollouts of 64 worlds, ~2,900
+episodes; run the two modes at once, one per core):
+    python docs/student_train_catches.py --noise     # acts as in DAgger: its mean plus its own Gaussian noise
+    python docs/student_train_catches.py             # its means (what evaluate.py scores)
+    python docs/student_train_catches.py --checkpoint runs/student/checkpoint.pt --rollouts 40 --worlds 32
+
+Why: the training log (`success_rate` in progress.csv) and the evaluation protocol read a student differently (the
+update-423 student logged 0.13 and evaluates at 0.17). This builds the env exactly as train_student.py does
+(make_env: the teacher's saved env settings, its frozen curricula, random tosses, not evaluate.py's cycled objects
+counted by launch) and runs train_student.collect itself (the teacher labels every step, as in training, though
+nothing learns), so any difference left between the two numbers is the training run's, not the counting's.
+Episodes that end in the first 4 rollouts are left out (all worlds start together; short failures end first).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import torch  # noqa: E402
+
+WARMUP_ROLLOUTS = 4  # left out of the count: the first generation's short episodes end first
+
+
+def wilson(successes: float, n: float, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return math.nan, math.nan
+    p = successes / n
+    d = 1 + z * z / n
+    centre, half = (p + z * z / (2 * n)) / d, z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return centre - half, centre + half
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", default="checkpoints/student.pt")
+    p.add_argument("--teacher", default="checkpoints/teacher.pt")
+    p.add_argument("--noise", action="store_true", help="act with the student's training noise (DAgger's)")
+    p.add_argument("--rollouts", type=int, default=100, help="of StudentCfg.horizon steps each")
+    p.add_argument("--worlds", type=int, default=64)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="a JSON file for the counts")
+    args = p.parse_args(argv)
+    if args.rollouts <= WARMUP_ROLLOUTS:
+        p.error(f"--rollouts must exceed the {WARMUP_ROLLOUTS} warm-up rollouts that are not counted")
+    for path in (args.checkpoint, args.teacher):
+        if not os.path.isfile(path):
+            p.error(f"no such checkpoint: {path}")
+
+    import warp as wp
+    wp.config.enable_backward = False
+    import train_student as ts
+    from models import dataclass_from_dict, load_policy
+
+    saved = torch.load(args.checkpoint, weights_only=True, map_location="cpu")
+    cfg = dataclass_from_dict(ts.StudentCfg, saved.get("config", {}))
+    cfg = dataclasses.replace(cfg, device=args.device, num_envs=args.worlds, num_minibatches=1, teacher=args.teacher,
+                              action_noise=args.noise, seed=args.seed)
+    teacher, payload = ts.load_teacher(cfg.teacher, args.device)
+    cfg = ts.fill_from_teacher(cfg, payload)
+    env = ts.make_env(cfg, payload)
+    student, _ = load_policy(args.checkpoint, args.device, "student")
+    student.eval()
+    buf = ts.make_buffer(cfg, env, student)
+    n = cfg.num_envs
+    cursor = {"obs": env.reset(), "h_student": student.initial_hidden(n, args.device),
+              "h_teacher": teacher.initial_hidden(n, args.device),
+              "starts": torch.ones(n, dtype=torch.bool, device=args.device)}
+    caught = episodes = 0.0
+    from tqdm import tqdm
+    bar = tqdm(range(args.rollouts), unit="rollout")
+    t0 = time.time()
+    for r in bar:
+        cursor, roll = ts.collect(env, student, teacher, buf, cursor, cfg)
+        if r >= WARMUP_ROLLOUTS:
+            caught, episodes = caught + float(roll["success"]), episodes + float(roll["episodes"])
+        bar.set_postfix(caught=f"{caught / max(episodes, 1):.3f}", episodes=int(episodes))
+    lo, hi = wilson(caught, episodes)
+    noise_std = (torch.exp(student.log_std).mean().item() if cfg.action_std is None else cfg.action_std) \
+        if args.noise else 0.0
+    result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "worlds": n,
+              "rollouts": args.rollouts, "caught": caught, "episodes": episodes,
+              "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
+              "wall_s": time.time() - t0, "device": args.device}
+    print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}: {int(caught)} of {int(episodes)} "
+          f"episodes caught, {100 * result['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return result
+
+
+if __name__ == "__main__":
+    main()
