@@ -66,6 +66,7 @@ def main(argv=None) -> dict:
     cfg = dataclass_from_dict(ts.StudentCfg, saved.get("config", {}))
     cfg = dataclasses.replace(cfg, device=args.device, num_envs=args.worlds, num_minibatches=1, teacher=args.teacher,
                               action_noise=args.noise, seed=args.seed)
+    torch.manual_seed(args.seed)  # the noise's draws (collect takes them from torch's global stream)
     teacher, payload = ts.load_teacher(cfg.teacher, args.device)
     cfg = ts.fill_from_teacher(cfg, payload)
     env = ts.make_env(cfg, payload)
