@@ -4,6 +4,7 @@ Run from the repository root (CPU is enough: about 22 minutes on 2 cores for 100
 episodes; run the two modes at once, one per core):
     python docs/student_train_catches.py --noise     # acts as in DAgger: its mean plus its own Gaussian noise
     python docs/student_train_catches.py             # its means (what evaluate.py scores)
+    python docs/student_train_catches.py --action-std 0.1   # with another sigma (train_student.py --action-std)
     python docs/student_train_catches.py --checkpoint runs/student/checkpoint.pt --rollouts 40 --worlds 32
 
 Why: the training log (`success_rate` in progress.csv) and the evaluation protocol read a student differently (the
@@ -45,12 +46,18 @@ def main(argv=None) -> dict:
     p.add_argument("--checkpoint", default="checkpoints/student.pt")
     p.add_argument("--teacher", default="checkpoints/teacher.pt")
     p.add_argument("--noise", action="store_true", help="act with the student's training noise (DAgger's)")
+    p.add_argument("--action-std", type=float, default=None,
+                   help="act with this sigma instead (StudentCfg.action_std, action units; implies --noise)")
     p.add_argument("--rollouts", type=int, default=100, help="of StudentCfg.horizon steps each")
     p.add_argument("--worlds", type=int, default=64)
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="a JSON file for the counts")
     args = p.parse_args(argv)
+    if args.action_std is not None:
+        if not args.action_std > 0:
+            p.error(f"--action-std must be > 0 (a std, action units), got {args.action_std!r}")
+        args.noise = True
     if args.rollouts <= WARMUP_ROLLOUTS:
         p.error(f"--rollouts must exceed the {WARMUP_ROLLOUTS} warm-up rollouts that are not counted")
     for path in (args.checkpoint, args.teacher):
@@ -65,7 +72,8 @@ def main(argv=None) -> dict:
     saved = torch.load(args.checkpoint, weights_only=True, map_location="cpu")
     cfg = dataclass_from_dict(ts.StudentCfg, saved.get("config", {}))
     cfg = dataclasses.replace(cfg, device=args.device, num_envs=args.worlds, num_minibatches=1, teacher=args.teacher,
-                              action_noise=args.noise, seed=args.seed)
+                              action_noise=args.noise, seed=args.seed,
+                              action_std=args.action_std if args.action_std is not None else cfg.action_std)
     torch.manual_seed(args.seed)  # the noise's draws (collect takes them from torch's global stream)
     teacher, payload = ts.load_teacher(cfg.teacher, args.device)
     cfg = ts.fill_from_teacher(cfg, payload)

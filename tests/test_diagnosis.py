@@ -61,3 +61,27 @@ def test_smoothness_table_reads_a_known_step(capsys):
     # a ramp is its own centred running mean away from the ends: the teacher's gap to it is small, the student's not
     gap_to_mean = re.search(r"the teacher - its running mean (\S+)", out).group(1)
     assert all(float(v) < 0.005 for v in gap_to_mean.split("/"))
+
+
+def test_train_catches_refuses_bad_input_before_building_anything(capsys, tmp_path):
+    """docs/student_train_catches.py: a missing checkpoint, a non-positive sigma or too few rollouts to count any is
+    one clear line on stderr and exit status 2, before the (minutes-long) env build."""
+    import pytest
+    import student_train_catches as catches
+    missing = str(tmp_path / "nope.pt")
+    for argv, says in ((["--checkpoint", missing], f"no such checkpoint: {missing}"),
+                       (["--teacher", missing], f"no such checkpoint: {missing}"),
+                       (["--action-std", "0"], "--action-std must be > 0"),
+                       (["--rollouts", str(catches.WARMUP_ROLLOUTS)], "--rollouts must exceed")):
+        with pytest.raises(SystemExit) as exit_info:
+            catches.main(argv)
+        assert exit_info.value.code == 2
+        assert says in capsys.readouterr().err
+
+
+def test_train_catches_interval_brackets_the_rate():
+    import student_train_catches as catches
+    lo, hi = catches.wilson(534, 2906)
+    assert 0.1700 < lo < 0.1702 and 0.1982 < hi < 0.1983  # the committed student's deterministic count
+    lo, hi = catches.wilson(0, 50)
+    assert abs(lo) < 1e-12 and 0.07 < hi < 0.072  # no successes: the upper bound stays informative
