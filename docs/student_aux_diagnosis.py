@@ -59,6 +59,15 @@ def distance_bands(dist: torch.Tensor, sel: torch.Tensor):
         yield f"{lo:.1f}-{hi:.1f} m", sel & (dist >= lo) & (dist < hi)
 
 
+def mode_band_subsets(dist: torch.Tensor, mode: torch.Tensor, flying: torch.Tensor):
+    """(row name, mask, is_band) for each throw mode's thrown steps, each followed by its distance bands: the rows of
+    both tables."""
+    for m, name in enumerate(MODE_NAMES):
+        yield name, flying & (mode == m), False
+        for band, in_band in distance_bands(dist, flying & (mode == m)):
+            yield f"  {name} {band}", in_band, True
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", default="checkpoints/student.pt")
@@ -142,13 +151,11 @@ def main() -> None:
               f"{'/'.join(f'{v:.3f}' for v in spread.tolist()):>27}")
 
     row("all", flying)
-    for m, name in enumerate(MODE_NAMES):
-        row(name, flying & (mode == m))
-        for band, in_band in distance_bands(dist, flying & (mode == m)):
-            row(f"  {name} {band}", in_band)
-            if a.visibility:
-                row("    in the frame", in_band & seen)
-                row("    not in it", in_band & ~seen)
+    for name, sel, is_band in mode_band_subsets(dist, mode, flying):
+        row(name, sel)
+        if is_band and a.visibility:
+            row("    in the frame", sel & seen)
+            row("    not in it", sel & ~seen)
 
 
 def imitation_table(action: torch.Tensor, label: torch.Tensor, teacher_std: torch.Tensor, dist: torch.Tensor,
@@ -185,10 +192,8 @@ def imitation_table(action: torch.Tensor, label: torch.Tensor, teacher_std: torc
     row("all", torch.ones_like(flying))
     row("waiting", ~flying)
     row("thrown", flying)
-    for m, name in enumerate(MODE_NAMES):
-        row(name, flying & (mode == m))
-        for band, in_band in distance_bands(dist, flying & (mode == m)):
-            row(f"  {name} {band}", in_band)
+    for name, sel, _ in mode_band_subsets(dist, mode, flying):
+        row(name, sel)
 
 
 def smoothness_table(action: torch.Tensor, label: torch.Tensor, began: torch.Tensor, flying: torch.Tensor) -> None:

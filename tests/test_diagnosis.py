@@ -85,3 +85,21 @@ def test_train_catches_interval_brackets_the_rate():
     assert 0.1700 < lo < 0.1702 and 0.1982 < hi < 0.1983  # the committed student's deterministic count
     lo, hi = catches.wilson(0, 50)
     assert abs(lo) < 1e-12 and 0.07 < hi < 0.072  # no successes: the upper bound stays informative
+
+
+def test_tables_split_each_mode_into_distance_bands(capsys):
+    """Both tables' rows: every mode's thrown steps, then its distance bands, which partition them."""
+    M = 200
+    dist = torch.linspace(0.0, 2.99, M)
+    mode = torch.arange(M) % 2
+    flying = torch.ones(M, dtype=torch.bool)
+    subsets = list(diag.mode_band_subsets(dist, mode, flying))
+    assert [name for name, _, is_band in subsets if not is_band] == list(diag.MODE_NAMES)
+    for m, name in enumerate(diag.MODE_NAMES):
+        bands = [sel for row, sel, is_band in subsets if is_band and row.startswith(f"  {name} ")]
+        assert len(bands) == len(diag.DIST_BANDS_M) - 1
+        assert torch.equal(torch.stack(bands).sum(0), (mode == m).long())  # each step of the mode in one band
+    label = torch.rand(M, ACTIONS)
+    diag.imitation_table(label, label, torch.ones(ACTIONS), dist, mode, flying)
+    out = capsys.readouterr().out
+    assert int(table_row(out, "  overhand 0.0-0.3 m")[0]) == int(((mode == 1) & (dist < 0.3)).sum())
