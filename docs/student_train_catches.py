@@ -32,15 +32,6 @@ import torch  # noqa: E402
 WARMUP_ROLLOUTS = 4  # left out of the count: the first generation's short episodes end first
 
 
-def wilson(successes: float, n: float, z: float = 1.96) -> tuple[float, float]:
-    if n == 0:
-        return math.nan, math.nan
-    p = successes / n
-    d = 1 + z * z / n
-    centre, half = (p + z * z / (2 * n)) / d, z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return centre - half, centre + half
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", default="checkpoints/student.pt")
@@ -67,6 +58,7 @@ def main(argv=None) -> dict:
     import warp as wp
     wp.config.enable_backward = False
     import train_student as ts
+    from evaluate import wilson
     from models import dataclass_from_dict, load_policy
 
     saved = torch.load(args.checkpoint, weights_only=True, map_location="cpu")
@@ -94,7 +86,7 @@ def main(argv=None) -> dict:
         if r >= WARMUP_ROLLOUTS:
             caught, episodes = caught + float(roll["success"]), episodes + float(roll["episodes"])
         bar.set_postfix(caught=f"{caught / max(episodes, 1):.3f}", episodes=int(episodes))
-    lo, hi = wilson(caught, episodes)
+    lo, hi = wilson(int(caught), int(episodes)) or (math.nan, math.nan)
     noise_std = (torch.exp(student.log_std).mean().item() if cfg.action_std is None else cfg.action_std) \
         if args.noise else 0.0
     result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "worlds": n,

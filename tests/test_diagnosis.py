@@ -79,14 +79,6 @@ def test_train_catches_refuses_bad_input_before_building_anything(capsys, tmp_pa
         assert says in capsys.readouterr().err
 
 
-def test_train_catches_interval_brackets_the_rate():
-    import student_train_catches as catches
-    lo, hi = catches.wilson(534, 2906)
-    assert 0.1700 < lo < 0.1702 and 0.1982 < hi < 0.1983  # the committed student's deterministic count
-    lo, hi = catches.wilson(0, 50)
-    assert abs(lo) < 1e-12 and 0.07 < hi < 0.072  # no successes: the upper bound stays informative
-
-
 def test_tables_split_each_mode_into_distance_bands(capsys):
     """Both tables' rows: every mode's thrown steps, then its distance bands, which partition them."""
     M = 200
