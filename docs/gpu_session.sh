@@ -15,6 +15,10 @@
 # copies runs/teacher*/checkpoint.pt and progress.csv (checkpoints every 20 updates, ~60 s) and $JOB/log.txt out.
 # The thirteenth session lost two machines 2 and 4 minutes into training, with polls 110-150 s apart: the first poll
 # soon after the first checkpoint (~60 s past the first update), and none longer than ~90 s.
+# But a machine with no call in flight goes back after its idle release (status's idle_release_s, 30 s in the
+# thirty-ninth session): that session lost two students ~90 s in, between two polls. Keep a call in flight instead:
+# start the background run and wait inside the same call (e.g. `sleep 560` before copying files to $OUT, the call's
+# limit is 600 s), then the next call at once, waiting in a loop for what it needs.
 # A poll that waits for the teacher's evaluation must wait for a report newer than $JOB/.teacher_done (e.g. `find
 # results/teacher_train/results.md -newer $JOB/.teacher_done`): the tracked tree already holds an older one there.
 # After a machine is taken back, resume on the next one from the last checkpoint a poll brought back, carried in as a

@@ -95,3 +95,31 @@ def test_tables_split_each_mode_into_distance_bands(capsys):
     diag.imitation_table(label, label, torch.ones(ACTIONS), dist, mode, flying)
     out = capsys.readouterr().out
     assert int(table_row(out, "  overhand 0.0-0.3 m")[0]) == int(((mode == 1) & (dist < 0.3)).sum())
+
+
+def test_action_agreement_tells_a_student_on_the_bound_from_one_just_inside(tmp_path, capsys):
+    """docs/student_action_agreement.py: where the teacher's action is past the bound, a student whose action the env
+    clamps onto the same bound has no applied error and counts as on it; one that stops at 0.9 is 0.1 off and not on
+    it; inside the bound the plain difference counts. Bad input is one clear line and exit status 2."""
+    import pytest
+    import student_action_agreement as agree
+    groups = {"arm": [0, 1], "hand": [2, 3]}
+    teacher = torch.tensor([[2.5, -3.0, 0.5, 1.5], [0.2, -0.4, 0.0, 1.2]])
+    past_bound_student = torch.tensor([[1.7, -1.0, 0.3, 4.0], [0.2, -0.1, 0.1, 1.0]])
+    stats = {g: agree.summarise(v) for g, v in agree.agreement_stats(past_bound_student, teacher, groups).items()}
+    assert stats["arm"]["applied_err_past"] == 0.0 and stats["arm"]["on_bound_when_past"] == 1.0
+    assert stats["arm"]["applied_err_inside"] == pytest.approx((0.0 + 0.3) / 2)
+    assert stats["hand"]["past_fraction"] == 0.5 and stats["hand"]["on_bound_when_past"] == 1.0
+    inside_student = past_bound_student.clone()
+    inside_student[:, [0, 1, 3]] = torch.tensor([[0.9, -0.9, 0.9], [0.2, -0.1, 0.9]])
+    stats = {g: agree.summarise(v) for g, v in agree.agreement_stats(inside_student, teacher, groups).items()}
+    assert stats["arm"]["applied_err_past"] == pytest.approx(0.1) and stats["arm"]["on_bound_when_past"] == 0.0
+    assert stats["hand"]["applied_err_past"] == pytest.approx(0.1) and stats["hand"]["on_bound_when_past"] == 0.0
+    missing = str(tmp_path / "nope.pt")
+    for argv, says in ((["--students", missing], f"no such checkpoint: {missing}"),
+                       (["--act", "other.pt"], "must be one of --students"),
+                       (["--rollouts", str(agree.WARMUP_ROLLOUTS)], "--rollouts must exceed")):
+        with pytest.raises(SystemExit) as exit_info:
+            agree.main(argv)
+        assert exit_info.value.code == 2
+        assert says in capsys.readouterr().err

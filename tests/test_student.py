@@ -253,11 +253,11 @@ def test_the_student_imitates_the_teachers_action_as_the_env_applies_it(depth_en
     assert (float(imitation) == 0.0) == label_clamp
 
 
-def test_a_student_saved_before_the_clamped_labels_keeps_the_raw_ones():
+def test_students_imitate_the_raw_means_unless_told_and_old_ones_keep_them():
     from models import dataclass_from_dict
 
     assert dataclass_from_dict(ts.StudentCfg, {}).label_clamp is False  # a saved config without the field
-    assert ts.StudentCfg().label_clamp is True
+    assert ts.StudentCfg().label_clamp is False  # raw means by default (docs/benchmarks.md, "Clamped labels ...")
 
 
 class TruthRecordingEnv:
