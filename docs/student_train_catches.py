@@ -6,6 +6,7 @@ episodes; run the two modes at once, one per core):
     python docs/student_train_catches.py             # its means (what evaluate.py scores)
     python docs/student_train_catches.py --action-std 0.1   # with another sigma (train_student.py --action-std)
     python docs/student_train_catches.py --checkpoint runs/student/checkpoint.pt --rollouts 40 --worlds 32
+    python docs/student_train_catches.py --snap 0.8   # means past 0.8 in magnitude put on the bound
 
 Why: the training log (`success_rate` in progress.csv) and the evaluation protocol read a student differently (the
 update-423 student logged 0.13 and evaluates at 0.17). This builds the env exactly as train_student.py does
@@ -32,6 +33,21 @@ import torch  # noqa: E402
 WARMUP_ROLLOUTS = 4  # left out of the count: the first generation's short episodes end first
 
 
+class SnappedStudent:
+    """The student with every action mean of magnitude >= threshold moved onto its bound (+-1), before any noise;
+    everything else (its recurrent state, aux estimate, log std) is the wrapped student's."""
+
+    def __init__(self, student, threshold: float):
+        self.student, self.threshold = student, threshold
+
+    def __getattr__(self, name):
+        return getattr(self.student, name)
+
+    def step(self, obs, hidden):
+        mean, aux, hidden = self.student.step(obs, hidden)
+        return torch.where(mean.abs() >= self.threshold, torch.sign(mean), mean), aux, hidden
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", default="checkpoints/student.pt")
@@ -39,6 +55,9 @@ def main(argv=None) -> dict:
     p.add_argument("--noise", action="store_true", help="act with the student's training noise (DAgger's)")
     p.add_argument("--action-std", type=float, default=None,
                    help="act with this sigma instead (StudentCfg.action_std, action units; implies --noise)")
+    p.add_argument("--snap", type=float, default=None,
+                   help="put every action mean at least this far from 0 on its bound (a test of a student whose "
+                        "means stop short of it: docs/benchmarks.md, \"Clamped labels weaken the grip\")")
     p.add_argument("--rollouts", type=int, default=100, help="of StudentCfg.horizon steps each")
     p.add_argument("--worlds", type=int, default=64)
     p.add_argument("--device", default="cpu")
@@ -49,6 +68,8 @@ def main(argv=None) -> dict:
         if not args.action_std > 0:
             p.error(f"--action-std must be > 0 (a std, action units), got {args.action_std!r}")
         args.noise = True
+    if args.snap is not None and not 0 < args.snap <= 1:
+        p.error(f"--snap must be in (0, 1] (action units), got {args.snap!r}")
     if args.rollouts <= WARMUP_ROLLOUTS:
         p.error(f"--rollouts must exceed the {WARMUP_ROLLOUTS} warm-up rollouts that are not counted")
     for path in (args.checkpoint, args.teacher):
@@ -72,6 +93,8 @@ def main(argv=None) -> dict:
     env = ts.make_env(cfg, payload)
     student, _ = load_policy(args.checkpoint, args.device, "student")
     student.eval()
+    if args.snap is not None:
+        student = SnappedStudent(student, args.snap)
     buf = ts.make_buffer(cfg, env, student)
     n = cfg.num_envs
     cursor = {"obs": env.reset(), "h_student": student.initial_hidden(n, args.device),
@@ -89,11 +112,13 @@ def main(argv=None) -> dict:
     lo, hi = wilson(int(caught), int(episodes)) or (math.nan, math.nan)
     noise_std = (torch.exp(student.log_std).mean().item() if cfg.action_std is None else cfg.action_std) \
         if args.noise else 0.0
-    result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "worlds": n,
+    result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "snap": args.snap,
+              "worlds": n,
               "rollouts": args.rollouts, "caught": caught, "episodes": episodes,
               "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
               "wall_s": time.time() - t0, "device": args.device}
-    print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}: {int(caught)} of {int(episodes)} "
+    print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}"
+          f"{'' if args.snap is None else ', means snapped past %.2f' % args.snap}: {int(caught)} of {int(episodes)} "
           f"episodes caught, {100 * result['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
     if args.out:
         with open(args.out, "w") as f:

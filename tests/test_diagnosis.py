@@ -72,6 +72,7 @@ def test_train_catches_refuses_bad_input_before_building_anything(capsys, tmp_pa
     for argv, says in ((["--checkpoint", missing], f"no such checkpoint: {missing}"),
                        (["--teacher", missing], f"no such checkpoint: {missing}"),
                        (["--action-std", "0"], "--action-std must be > 0"),
+                       (["--snap", "1.5"], "--snap must be in (0, 1]"),
                        (["--rollouts", str(catches.WARMUP_ROLLOUTS)], "--rollouts must exceed")):
         with pytest.raises(SystemExit) as exit_info:
             catches.main(argv)
@@ -123,3 +124,21 @@ def test_action_agreement_tells_a_student_on_the_bound_from_one_just_inside(tmp_
             agree.main(argv)
         assert exit_info.value.code == 2
         assert says in capsys.readouterr().err
+
+
+def test_a_snapped_student_puts_near_bound_means_on_the_bound():
+    """docs/student_train_catches.py --snap: means at least the threshold from 0 go to +-1, the rest and the
+    student's other outputs (aux estimate, recurrent state, log std) are untouched."""
+    import student_train_catches as catches
+
+    class FixedStudent:
+        log_std = torch.full((5,), -1.0)
+
+        def step(self, obs, hidden):
+            return torch.tensor([[0.79, 0.8, -0.95, 0.3, 1.4]]), torch.ones(1, 3), hidden + 1
+
+    snapped = catches.SnappedStudent(FixedStudent(), 0.8)
+    mean, aux, hidden = snapped.step({}, torch.zeros(1, 4))
+    assert torch.equal(mean, torch.tensor([[0.79, 1.0, -1.0, 0.3, 1.0]]))
+    assert torch.equal(aux, torch.ones(1, 3)) and torch.equal(hidden, torch.ones(1, 4))
+    assert torch.equal(snapped.log_std, torch.full((5,), -1.0))
