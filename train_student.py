@@ -100,9 +100,9 @@ class StudentCfg:
     # under the update-1448 teacher a fifth of the arm's and two fifths of the hand's lie outside, where a student
     # already at the bound was still charged for the difference: ~40% of the (1/sigma^2-weighted) imitation loss of the
     # thirty-sixth session's students was such (docs/benchmarks.md, "Two students of the update-1448 teacher").
-    # Off by default since the thirty-ninth session: the one student trained with it sits on the bound a third as
-    # often where the teacher is past it, and caught 11.2% against 17.3% (docs/benchmarks.md, "Clamped labels
-    # weaken the grip"). False: the raw means, which a student past the bound is charged for but which push it there
+    # Off by default since the thirty-ninth session: the one student trained with it (and with action_std 0.2)
+    # caught 11.2% against the committed student's 17.3% (docs/benchmarks.md, "Clamped labels and less noise made a
+    # worse student"). False: the raw means, the committed student's recipe
     label_clamp: bool = False
     action_noise: bool = True  # act with the student's own Gaussian noise (exploration around its mean)
     # sigma of that noise (action units), overriding exp(student.log_std): the log std is untrained without the PPO

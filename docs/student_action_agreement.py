@@ -10,11 +10,13 @@ student imitate the teacher's action as the env applies it, clamped to [-1, 1], 
 trained on raw means learns to push past the bound where the teacher does, so its clamped action sits on the bound;
 one trained on clamped labels aims at the bound itself and, where unsure, lands inside it. The only student trained
 with clamped labels (thirty-ninth session, with --action-std 0.2) caught 11.2% against the committed student's 17.3%.
-This measures the mechanism: every listed student reads the same observations (the env built as train_student.py
+This measures the mechanism (it is there, and is not most of the gap: docs/benchmarks.md, "Clamped labels and less
+noise made a worse student"): every listed student reads the same observations (the env built as train_student.py
 builds it, one student acting with its means, or --noise for its training noise) and keeps its own recurrent state;
 the teacher labels every step. Per student and per arm/hand action it reports the mean applied error
 |clamp(student) - clamp(teacher)|, split by whether the teacher's action is past the bound, and for those past it how
-often the student's applied action is on the same bound (within 0.05). Every student must see the same depth image
+often the student's applied action is on the same bound (within 0.05) and how its applied action toward that bound
+is spread (below 0, 0-0.5, 0.5-0.8, 0.8-0.95, at least 0.95). Every student must see the same depth image
 size as the acting one.
 """
 from __future__ import annotations
@@ -32,6 +34,9 @@ sys.path.insert(0, ROOT)
 import torch  # noqa: E402
 
 ON_BOUND = 0.05  # action units: an applied action this close to the teacher's bound counts as on it
+# where the teacher is past the bound: the student's applied action toward that bound (+1 = on it, below 0 = the
+# other way), counted in these bins
+TOWARD_BOUND_EDGES = (0.0, 0.5, 0.8, 0.95)
 WARMUP_ROLLOUTS = 2  # left out: every world starts at once, before any student's state means anything
 
 
@@ -42,17 +47,25 @@ def agreement_stats(student_action: torch.Tensor, teacher_action: torch.Tensor, 
     err = (applied_s - applied_t).abs()
     past = teacher_action.abs() > 1.0
     on_bound = past & ((applied_s - torch.sign(teacher_action)).abs() < ON_BOUND)
+    toward = applied_s * torch.sign(teacher_action)
+    edges = torch.tensor(TOWARD_BOUND_EDGES, device=toward.device)
+    bins = torch.bucketize(toward.contiguous(), edges, right=True)  # 0: below 0, ..., len(edges): >= the last edge
     out = {}
     for name, cols in groups.items():
         e, p, o = err[:, cols], past[:, cols], on_bound[:, cols]
-        out[name] = torch.stack([(e * ~p).sum(), (~p).sum(), (e * p).sum(), p.sum(), o.sum()]).double()
+        hist = torch.bincount(bins[:, cols][p], minlength=len(edges) + 1)
+        out[name] = torch.cat([torch.stack([(e * ~p).sum(), (~p).sum(), (e * p).sum(), p.sum(), o.sum()]).double(),
+                               hist.double()])
     return out
 
 
 def summarise(sums: torch.Tensor) -> dict:
-    err_in, n_in, err_past, n_past, on = sums.tolist()
+    err_in, n_in, err_past, n_past, on = sums[:5].tolist()
+    labels = [f"<{TOWARD_BOUND_EDGES[0]:g}"] + [f"{a:g}-{b:g}" for a, b in zip(TOWARD_BOUND_EDGES, TOWARD_BOUND_EDGES[1:])] \
+        + [f">={TOWARD_BOUND_EDGES[-1]:g}"]
     return {"applied_err_inside": err_in / max(n_in, 1), "applied_err_past": err_past / max(n_past, 1),
             "past_fraction": n_past / max(n_in + n_past, 1), "on_bound_when_past": on / max(n_past, 1),
+            "toward_bound_when_past": dict(zip(labels, (sums[5:] / max(n_past, 1)).tolist())),
             "entries": int(n_in + n_past)}
 
 
@@ -99,7 +112,8 @@ def main(argv=None) -> dict:
     n, dev = cfg.num_envs, args.device
     groups = {"arm": list(range(scene.NUM_ARM_DOFS)), "hand": list(range(scene.NUM_ARM_DOFS, scene.NUM_ROBOT_DOFS))}
     scopes = ("all", "thrown")
-    sums = {(path, scope, g): torch.zeros(5, dtype=torch.float64) for path in students for scope in scopes for g in groups}
+    sums = {(path, scope, g): torch.zeros(6 + len(TOWARD_BOUND_EDGES), dtype=torch.float64)
+            for path in students for scope in scopes for g in groups}
     hidden = {path: s.initial_hidden(n, dev) for path, s in students.items()}
     h_teacher = teacher.initial_hidden(n, dev)
     obs = env.reset()
@@ -138,7 +152,8 @@ def main(argv=None) -> dict:
             for g in groups:
                 s = table[path][scope][g]
                 print(f"{path[-34:]:<34} {scope:<7} {g:<5} {s['applied_err_inside']:>10.3f} "
-                      f"{s['applied_err_past']:>9.3f} {s['past_fraction']:>6.1%} {s['on_bound_when_past']:>9.1%}")
+                      f"{s['applied_err_past']:>9.3f} {s['past_fraction']:>6.1%} {s['on_bound_when_past']:>9.1%}  "
+                      + " ".join(f"{k} {v:.1%}" for k, v in s["toward_bound_when_past"].items()))
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2)

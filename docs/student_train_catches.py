@@ -57,7 +57,7 @@ def main(argv=None) -> dict:
                    help="act with this sigma instead (StudentCfg.action_std, action units; implies --noise)")
     p.add_argument("--snap", type=float, default=None,
                    help="put every action mean at least this far from 0 on its bound (a test of a student whose "
-                        "means stop short of it: docs/benchmarks.md, \"Clamped labels weaken the grip\")")
+                        "means stop short of it: docs/benchmarks.md, \"Clamped labels and less noise\")")
     p.add_argument("--rollouts", type=int, default=100, help="of StudentCfg.horizon steps each")
     p.add_argument("--worlds", type=int, default=64)
     p.add_argument("--device", default="cpu")

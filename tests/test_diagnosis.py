@@ -116,6 +116,10 @@ def test_action_agreement_tells_a_student_on_the_bound_from_one_just_inside(tmp_
     stats = {g: agree.summarise(v) for g, v in agree.agreement_stats(inside_student, teacher, groups).items()}
     assert stats["arm"]["applied_err_past"] == pytest.approx(0.1) and stats["arm"]["on_bound_when_past"] == 0.0
     assert stats["hand"]["applied_err_past"] == pytest.approx(0.1) and stats["hand"]["on_bound_when_past"] == 0.0
+    assert stats["arm"]["toward_bound_when_past"] == {"<0": 0.0, "0-0.5": 0.0, "0.5-0.8": 0.0, "0.8-0.95": 1.0,
+                                                      ">=0.95": 0.0}  # both at 0.9 toward their bounds
+    wrong_way = agree.agreement_stats(-past_bound_student, teacher, groups)["arm"]
+    assert agree.summarise(wrong_way)["toward_bound_when_past"]["<0"] == 1.0
     missing = str(tmp_path / "nope.pt")
     for argv, says in ((["--students", missing], f"no such checkpoint: {missing}"),
                        (["--act", "other.pt"], "must be one of --students"),
