@@ -113,8 +113,7 @@ def main(argv=None) -> dict:
     noise_std = (torch.exp(student.log_std).mean().item() if cfg.action_std is None else cfg.action_std) \
         if args.noise else 0.0
     result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "snap": args.snap,
-              "worlds": n,
-              "rollouts": args.rollouts, "caught": caught, "episodes": episodes,
+              "worlds": n, "rollouts": args.rollouts, "caught": caught, "episodes": episodes,
               "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
               "wall_s": time.time() - t0, "device": args.device}
     print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}"
