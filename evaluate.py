@@ -102,9 +102,10 @@ class EvalArgs:
     record: str | None = None  # save the shown worlds' episodes to this .npz (viewer.replay plays them)
     replay: str | None = None  # play a --record file back in the viewer and exit (nothing is evaluated)
     test: bool = False  # assert finite observations/actions, finished benchmark tosses, consistent counts
-    # sigma (action units) of Gaussian noise added to the policy's actions before the env's clamp: a diagnosis, the
-    # policy as its training drives the worlds (a student's DAgger collection acts with train_student.py's action
-    # noise, sigma 0.37 unless StudentCfg.action_std says otherwise); 0: the protocol (deterministic actions)
+    # sigma (action units) of Gaussian noise added to the policy's action means (unclamped, as training adds it)
+    # before the env's clamp: a diagnosis, the policy as its training drives the worlds (a student's DAgger collection
+    # acts with train_student.py's action noise, sigma 0.37 unless StudentCfg.action_std says otherwise); 0: the
+    # protocol (deterministic actions)
     action_noise: float = 0.0
 
 
@@ -186,12 +187,16 @@ class RecurrentPolicy:
         check_agent_fits(self.agent.describe(), env, self.path)
 
     @torch.no_grad()
-    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+    def mean(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        """The action mean before the env's clamp (unbounded): what training adds its noise to."""
         if self.hidden is None or self.hidden["actor"].shape[1] != env.num_envs:
             self.hidden = self.agent.initial_hidden(env.num_envs, starts.device)
         self.hidden = reset_hidden(self.hidden, starts)
         action, self.hidden = self.agent.act_deterministic(obs, self.hidden)
-        return action.clamp(-1.0, 1.0)
+        return action
+
+    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        return self.mean(obs, env, starts).clamp(-1.0, 1.0)
 
 
 def check_agent_fits(desc: dict, env, path: str) -> None:
@@ -248,12 +253,16 @@ class StudentRecurrentPolicy:
                                   "(build it with CatchEnvCfg(**policy.env_overrides()))")
 
     @torch.no_grad()
-    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+    def mean(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        """The action mean before the env's clamp (unbounded): what DAgger adds its noise to."""
         if self.hidden is None or self.hidden.shape[1] != env.num_envs:
             self.hidden = self.student.initial_hidden(env.num_envs, starts.device)
         self.hidden = reset_hidden(self.hidden, starts)
         action, _, self.hidden = self.student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, self.hidden)
-        return action.clamp(-1.0, 1.0)
+        return action
+
+    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        return self.mean(obs, env, starts).clamp(-1.0, 1.0)
 
 
 def load_student(path: str, device) -> StudentRecurrentPolicy:
@@ -320,7 +329,9 @@ def load_scripted(path: str, device) -> ScriptedCatcher:
 
 class NoisyPolicy:
     """A policy acting with Gaussian noise of std sigma on every action, clamped to [-1, 1] as the env would
-    (--action-noise). Its own generator: the noise takes no draws from torch's global stream."""
+    (--action-noise). The noise goes on the unclamped mean where the policy has one (`mean`: the teacher and the
+    student), as in training: a mean past the bound stays mostly on it. Its own generator: the noise takes no draws
+    from torch's global stream."""
 
     def __init__(self, policy, sigma: float, seed: int = 0):
         self.policy, self.sigma, self.seed = policy, float(sigma), seed
@@ -330,7 +341,7 @@ class NoisyPolicy:
         return getattr(self.policy, name)
 
     def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
-        action = self.policy(obs, env, starts)
+        action = self.policy.mean(obs, env, starts) if hasattr(self.policy, "mean") else self.policy(obs, env, starts)
         if self.gen is None:
             self.gen = torch.Generator(device=action.device).manual_seed(self.seed + 104729)
         noise = torch.randn(action.shape, generator=self.gen, device=action.device, dtype=action.dtype)

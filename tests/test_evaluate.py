@@ -489,3 +489,16 @@ def test_action_noise_acts_around_the_policy_reproducibly(capsys):
     assert not torch.equal(a[0], a[1])  # fresh noise every step
     assert ev.main(["--policy", "still", "--action-noise", "-0.1", "--device", "cpu"]) == 2
     assert "--action-noise must be >= 0" in capsys.readouterr().err
+
+    class PastTheBound:  # a teacher or student whose means lie past the env's clamp, as many of theirs do
+        path = "(past the bound)"
+
+        def mean(self, obs, env, starts):
+            return torch.full((env.num_envs, env.num_actions), 2.5)
+
+        def __call__(self, obs, env, starts):
+            return self.mean(obs, env, starts).clamp(-1.0, 1.0)
+
+    # the noise goes on the unclamped mean, as in training (train_student.collect), so a mean 2.5 past the bound
+    # stays on it under sigma 0.2; on the clamped one, half its actions would fall inside
+    assert torch.equal(ev.NoisyPolicy(PastTheBound(), 0.2)({}, env, starts), torch.ones(64, 22))
