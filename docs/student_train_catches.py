@@ -34,18 +34,22 @@ WARMUP_ROLLOUTS = 4  # left out of the count: the first generation's short episo
 
 
 class SnappedStudent:
-    """The student with every action mean of magnitude >= threshold moved onto its bound (+-1), before any noise;
+    """The student with every action mean (of `columns`) of magnitude >= threshold moved onto its bound (+-1), before
+    any noise;
     everything else (its recurrent state, aux estimate, log std) is the wrapped student's."""
 
-    def __init__(self, student, threshold: float):
-        self.student, self.threshold = student, threshold
+    def __init__(self, student, threshold: float, columns: slice = slice(None)):
+        self.student, self.threshold, self.columns = student, threshold, columns
 
     def __getattr__(self, name):
         return getattr(self.student, name)
 
     def step(self, obs, hidden):
         mean, aux, hidden = self.student.step(obs, hidden)
-        return torch.where(mean.abs() >= self.threshold, torch.sign(mean), mean), aux, hidden
+        snapped = mean.clone()
+        part = mean[:, self.columns]
+        snapped[:, self.columns] = torch.where(part.abs() >= self.threshold, torch.sign(part), part)
+        return snapped, aux, hidden
 
 
 def main(argv=None) -> dict:
@@ -58,6 +62,7 @@ def main(argv=None) -> dict:
     p.add_argument("--snap", type=float, default=None,
                    help="put every action mean at least this far from 0 on its bound (a test of a student whose "
                         "means stop short of it: docs/benchmarks.md, \"Clamped labels and less noise\")")
+    p.add_argument("--snap-only", choices=("arm", "hand"), default=None, help="snap only these actions' means")
     p.add_argument("--rollouts", type=int, default=100, help="of StudentCfg.horizon steps each")
     p.add_argument("--worlds", type=int, default=64)
     p.add_argument("--device", default="cpu")
@@ -68,6 +73,8 @@ def main(argv=None) -> dict:
         if not args.action_std > 0:
             p.error(f"--action-std must be > 0 (a std, action units), got {args.action_std!r}")
         args.noise = True
+    if args.snap_only and args.snap is None:
+        p.error("--snap-only needs --snap")
     if args.snap is not None and not 0 < args.snap <= 1:
         p.error(f"--snap must be in (0, 1] (action units), got {args.snap!r}")
     if args.rollouts <= WARMUP_ROLLOUTS:
@@ -94,7 +101,10 @@ def main(argv=None) -> dict:
     student, _ = load_policy(args.checkpoint, args.device, "student")
     student.eval()
     if args.snap is not None:
-        student = SnappedStudent(student, args.snap)
+        import scene
+        columns = {None: slice(None), "arm": slice(0, scene.NUM_ARM_DOFS),
+                   "hand": slice(scene.NUM_ARM_DOFS, scene.NUM_ROBOT_DOFS)}[args.snap_only]
+        student = SnappedStudent(student, args.snap, columns)
     buf = ts.make_buffer(cfg, env, student)
     n = cfg.num_envs
     cursor = {"obs": env.reset(), "h_student": student.initial_hidden(n, args.device),
@@ -113,11 +123,11 @@ def main(argv=None) -> dict:
     noise_std = (torch.exp(student.log_std).mean().item() if cfg.action_std is None else cfg.action_std) \
         if args.noise else 0.0
     result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "snap": args.snap,
-              "worlds": n, "rollouts": args.rollouts, "caught": caught, "episodes": episodes,
-              "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
+              "snap_only": args.snap_only, "worlds": n, "rollouts": args.rollouts, "caught": caught,
+              "episodes": episodes, "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
               "wall_s": time.time() - t0, "device": args.device}
     print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}"
-          f"{'' if args.snap is None else ', means snapped past %.2f' % args.snap}: {int(caught)} of {int(episodes)} "
+          f"{'' if args.snap is None else ', %s means snapped past %.2f' % (args.snap_only or 'all', args.snap)}: {int(caught)} of {int(episodes)} "
           f"episodes caught, {100 * result['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
     if args.out:
         with open(args.out, "w") as f:

@@ -73,6 +73,7 @@ def test_train_catches_refuses_bad_input_before_building_anything(capsys, tmp_pa
                        (["--teacher", missing], f"no such checkpoint: {missing}"),
                        (["--action-std", "0"], "--action-std must be > 0"),
                        (["--snap", "1.5"], "--snap must be in (0, 1]"),
+                       (["--snap-only", "arm"], "--snap-only needs --snap"),
                        (["--rollouts", str(catches.WARMUP_ROLLOUTS)], "--rollouts must exceed")):
         with pytest.raises(SystemExit) as exit_info:
             catches.main(argv)
@@ -146,3 +147,5 @@ def test_a_snapped_student_puts_near_bound_means_on_the_bound():
     assert torch.equal(mean, torch.tensor([[0.79, 1.0, -1.0, 0.3, 1.0]]))
     assert torch.equal(aux, torch.ones(1, 3)) and torch.equal(hidden, torch.ones(1, 4))
     assert torch.equal(snapped.log_std, torch.full((5,), -1.0))
+    mean, _, _ = catches.SnappedStudent(FixedStudent(), 0.8, slice(0, 2)).step({}, torch.zeros(1, 4))  # "arm" only
+    assert torch.equal(mean, torch.tensor([[0.79, 1.0, -0.95, 0.3, 1.4]]))
