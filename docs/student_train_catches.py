@@ -7,6 +7,7 @@ episodes; run the two modes at once, one per core):
     python docs/student_train_catches.py --action-std 0.1   # with another sigma (train_student.py --action-std)
     python docs/student_train_catches.py --checkpoint runs/student/checkpoint.pt --rollouts 40 --worlds 32
     python docs/student_train_catches.py --snap 0.8   # means past 0.8 in magnitude put on the bound
+    python docs/student_train_catches.py --snap 0.8 --snap-only hand   # the hand's alone
 
 Why: the training log (`success_rate` in progress.csv) and the evaluation protocol read a student differently (the
 update-423 student logged 0.13 and evaluates at 0.17). This builds the env exactly as train_student.py does
