@@ -49,6 +49,7 @@ HAND_JOINTS = [
 ROBOT_JOINTS = ARM_JOINTS + HAND_JOINTS
 NUM_ARM_DOFS, NUM_HAND_DOFS = 6, 16
 NUM_ROBOT_DOFS = NUM_ARM_DOFS + NUM_HAND_DOFS
+ACTION_GROUPS = {"arm": slice(0, NUM_ARM_DOFS), "hand": slice(NUM_ARM_DOFS, NUM_ROBOT_DOFS)}  # action columns
 # sim index -> LEAP API index (per finger: side, forward, PIP, DIP; thumb 12-15 unchanged)
 LEAP_API_FROM_SIM = [1, 0, 2, 3, 5, 4, 6, 7, 9, 8, 10, 11, 12, 13, 14, 15]
 

@@ -37,6 +37,9 @@ ON_BOUND = 0.05  # action units: an applied action this close to the teacher's b
 # where the teacher is past the bound: the student's applied action toward that bound (+1 = on it, below 0 = the
 # other way), counted in these bins
 TOWARD_BOUND_EDGES = (0.0, 0.5, 0.8, 0.95)
+TOWARD_BOUND_LABELS = (f"<{TOWARD_BOUND_EDGES[0]:g}", *(f"{a:g}-{b:g}" for a, b in
+                                                       zip(TOWARD_BOUND_EDGES, TOWARD_BOUND_EDGES[1:])),
+                       f">={TOWARD_BOUND_EDGES[-1]:g}")
 WARMUP_ROLLOUTS = 2  # left out: every world starts at once, before any student's state means anything
 
 
@@ -61,11 +64,9 @@ def agreement_stats(student_action: torch.Tensor, teacher_action: torch.Tensor, 
 
 def summarise(sums: torch.Tensor) -> dict:
     err_in, n_in, err_past, n_past, on = sums[:5].tolist()
-    labels = [f"<{TOWARD_BOUND_EDGES[0]:g}"] + [f"{a:g}-{b:g}" for a, b in zip(TOWARD_BOUND_EDGES, TOWARD_BOUND_EDGES[1:])] \
-        + [f">={TOWARD_BOUND_EDGES[-1]:g}"]
     return {"applied_err_inside": err_in / max(n_in, 1), "applied_err_past": err_past / max(n_past, 1),
             "past_fraction": n_past / max(n_in + n_past, 1), "on_bound_when_past": on / max(n_past, 1),
-            "toward_bound_when_past": dict(zip(labels, (sums[5:] / max(n_past, 1)).tolist())),
+            "toward_bound_when_past": dict(zip(TOWARD_BOUND_LABELS, (sums[5:] / max(n_past, 1)).tolist())),
             "entries": int(n_in + n_past)}
 
 
@@ -110,9 +111,10 @@ def main(argv=None) -> dict:
     env = ts.make_env(cfg, payload)
     students = {path: load_policy(path, args.device, "student")[0].eval() for path in args.students}
     n, dev = cfg.num_envs, args.device
-    groups = {"arm": list(range(scene.NUM_ARM_DOFS)), "hand": list(range(scene.NUM_ARM_DOFS, scene.NUM_ROBOT_DOFS))}
+    groups = scene.ACTION_GROUPS
     scopes = ("all", "thrown")
-    sums = {(path, scope, g): torch.zeros(6 + len(TOWARD_BOUND_EDGES), dtype=torch.float64)
+    # on the env's device, read once at the end: no host sync in the step loop
+    sums = {(path, scope, g): torch.zeros(6 + len(TOWARD_BOUND_EDGES), dtype=torch.float64, device=dev)
             for path in students for scope in scopes for g in groups}
     hidden = {path: s.initial_hidden(n, dev) for path, s in students.items()}
     h_teacher = teacher.initial_hidden(n, dev)
@@ -132,7 +134,7 @@ def main(argv=None) -> dict:
                     if r >= WARMUP_ROLLOUTS:
                         for scope, rows in (("all", slice(None)), ("thrown", thrown)):
                             for g, v in agreement_stats(means[path][rows], label[rows], groups).items():
-                                sums[(path, scope, g)] += v.cpu()
+                                sums[(path, scope, g)] += v
                 action = means[act_path]
                 if args.noise:
                     action = action + noise_std * torch.randn_like(action)

@@ -36,8 +36,7 @@ WARMUP_ROLLOUTS = 4  # left out of the count: the first generation's short episo
 
 class SnappedStudent:
     """The student with every action mean (of `columns`) of magnitude >= threshold moved onto its bound (+-1), before
-    any noise;
-    everything else (its recurrent state, aux estimate, log std) is the wrapped student's."""
+    any noise; everything else (its recurrent state, aux estimate, log std) is the wrapped student's."""
 
     def __init__(self, student, threshold: float, columns: slice = slice(None)):
         self.student, self.threshold, self.columns = student, threshold, columns
@@ -103,9 +102,7 @@ def main(argv=None) -> dict:
     student.eval()
     if args.snap is not None:
         import scene
-        columns = {None: slice(None), "arm": slice(0, scene.NUM_ARM_DOFS),
-                   "hand": slice(scene.NUM_ARM_DOFS, scene.NUM_ROBOT_DOFS)}[args.snap_only]
-        student = SnappedStudent(student, args.snap, columns)
+        student = SnappedStudent(student, args.snap, scene.ACTION_GROUPS.get(args.snap_only, slice(None)))
     buf = ts.make_buffer(cfg, env, student)
     n = cfg.num_envs
     cursor = {"obs": env.reset(), "h_student": student.initial_hidden(n, args.device),
@@ -127,9 +124,9 @@ def main(argv=None) -> dict:
               "snap_only": args.snap_only, "worlds": n, "rollouts": args.rollouts, "caught": caught,
               "episodes": episodes, "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
               "wall_s": time.time() - t0, "device": args.device}
-    print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}"
-          f"{'' if args.snap is None else ', %s means snapped past %.2f' % (args.snap_only or 'all', args.snap)}: {int(caught)} of {int(episodes)} "
-          f"episodes caught, {100 * result['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
+    snapped = '' if args.snap is None else f", {args.snap_only or 'all'} means snapped past {args.snap:.2f}"
+    print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}{snapped}: {int(caught)} of "
+          f"{int(episodes)} episodes caught, {100 * result['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2)

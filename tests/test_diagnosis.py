@@ -8,12 +8,21 @@ import os
 import re
 import sys
 
+import pytest
 import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs"))
 import student_aux_diagnosis as diag  # noqa: E402
 
 ACTIONS = 22  # 6 arm + 16 hand
+
+
+def assert_refused(main, argv: list[str], says: str, capsys) -> None:
+    """A docs script's bad input: exit status 2 and the reason on stderr (argparse's p.error)."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert says in capsys.readouterr().err
 
 
 def table_row(text: str, name: str) -> list[str]:
@@ -66,7 +75,6 @@ def test_smoothness_table_reads_a_known_step(capsys):
 def test_train_catches_refuses_bad_input_before_building_anything(capsys, tmp_path):
     """docs/student_train_catches.py: a missing checkpoint, a non-positive sigma or too few rollouts to count any is
     one clear line on stderr and exit status 2, before the (minutes-long) env build."""
-    import pytest
     import student_train_catches as catches
     missing = str(tmp_path / "nope.pt")
     for argv, says in ((["--checkpoint", missing], f"no such checkpoint: {missing}"),
@@ -75,10 +83,7 @@ def test_train_catches_refuses_bad_input_before_building_anything(capsys, tmp_pa
                        (["--snap", "1.5"], "--snap must be in (0, 1]"),
                        (["--snap-only", "arm"], "--snap-only needs --snap"),
                        (["--rollouts", str(catches.WARMUP_ROLLOUTS)], "--rollouts must exceed")):
-        with pytest.raises(SystemExit) as exit_info:
-            catches.main(argv)
-        assert exit_info.value.code == 2
-        assert says in capsys.readouterr().err
+        assert_refused(catches.main, argv, says, capsys)
 
 
 def test_tables_split_each_mode_into_distance_bands(capsys):
@@ -103,7 +108,6 @@ def test_action_agreement_tells_a_student_on_the_bound_from_one_just_inside(tmp_
     """docs/student_action_agreement.py: where the teacher's action is past the bound, a student whose action the env
     clamps onto the same bound has no applied error and counts as on it; one that stops at 0.9 is 0.1 off and not on
     it; inside the bound the plain difference counts. Bad input is one clear line and exit status 2."""
-    import pytest
     import student_action_agreement as agree
     groups = {"arm": [0, 1], "hand": [2, 3]}
     teacher = torch.tensor([[2.5, -3.0, 0.5, 1.5], [0.2, -0.4, 0.0, 1.2]])
@@ -125,10 +129,7 @@ def test_action_agreement_tells_a_student_on_the_bound_from_one_just_inside(tmp_
     for argv, says in ((["--students", missing], f"no such checkpoint: {missing}"),
                        (["--act", "other.pt"], "must be one of --students"),
                        (["--rollouts", str(agree.WARMUP_ROLLOUTS)], "--rollouts must exceed")):
-        with pytest.raises(SystemExit) as exit_info:
-            agree.main(argv)
-        assert exit_info.value.code == 2
-        assert says in capsys.readouterr().err
+        assert_refused(agree.main, argv, says, capsys)
 
 
 def test_a_snapped_student_puts_near_bound_means_on_the_bound():
