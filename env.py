@@ -192,12 +192,21 @@ class CatchEnvCfg:
     depth_far: float = 3.0  # m, misses and farther returns read this
     depth_noise: float = 0.005  # m, Gaussian noise std per pixel (augmentation)
     depth_dropout: float = 0.01  # share of pixels set to far at random (augmentation: sensor holes)
+    # four numbers appended to obs["proprio"] (the student's input), as old and as noisy as the depth frame beside it:
+    # "detect": where the depth frame puts the object, the centroid (m, robot base frame) of its pixels back-projected
+    #   at their noisy depth, and whether it has any (1/0; 0, 0, 0 for the position when not). Its pixels are those
+    #   a self-filter with the robot's model and a subtraction of the static scene would leave; here the ray tracer's
+    #   hit shape says which, less the dropout holes and the returns past depth_far. Needs depth.
+    # "oracle": the object's position as the teacher observes it (1 cm noise, same latency) and whether it has been
+    #   thrown: a diagnosis, the student with perfect localisation, not a depth-only student.
+    # "none": obs["proprio"] is the robot's state alone
+    proprio_object: str = "none"
     seed: int = 0
     # fields added after checkpoints were first written, and the value the older checkpoints' runs had
     # (models.dataclass_from_dict fills them in, as StudentNetCfg.PREDATED for the student's net)
     PREDATED: typing.ClassVar[dict] = {"overhand_pose": "palm_down", "arm_action": "joint",
                                        "depth_camera_target": scene.CAMERA_TARGET_FIRST, "object_friction_rule": "max",
-                                       "object_solref": "variant_default"}
+                                       "object_solref": "variant_default", "proprio_object": "none"}
 
     def validate(self) -> None:
         def pair(name, lo=None, hi=None):
@@ -252,6 +261,10 @@ class CatchEnvCfg:
             raise ValueError(f"CatchEnvCfg.hand_action: only 'absolute' is implemented, got {self.hand_action!r}")
         if self.objects_start < 1:
             raise ValueError("CatchEnvCfg.objects_start must be >= 1")
+        if self.proprio_object not in ("none", "detect", "oracle"):
+            raise ValueError(f"CatchEnvCfg.proprio_object must be 'none', 'detect' or 'oracle', got {self.proprio_object!r}")
+        if self.proprio_object == "detect" and not self.depth:
+            raise ValueError("CatchEnvCfg.proprio_object='detect' reads the depth frame: it needs depth=True")
         aim = [float(v) for v in self.depth_camera_target]
         if len(aim) != 3 or math.dist(aim, scene.CAMERA_POS) < 0.1:
             raise ValueError(f"CatchEnvCfg.depth_camera_target must be a point (x, y, z) in m at least 0.1 m from the "
@@ -478,6 +491,9 @@ class CatchEnv:
             at += size
         self.obs_dims = {"proprio": self.obs_fields["mode"][1], "policy": at, "critic": at}
         self.obs_hist = {k: z(self.hist_len, N, d) for k, d in self.obs_dims.items() if k != "critic"}
+        if cfg.proprio_object != "none":  # obs["proprio"] = the robot's state, then the object's 4 numbers
+            self.obs_hist["proprio_object"] = z(self.hist_len, N, 4)
+            self.obs_dims["proprio"] += 4
         if cfg.depth:
             self._build_camera()
         self.act_hist = z(self.hist_len, N, self.num_actions)
@@ -497,15 +513,46 @@ class CatchEnv:
         self.obs_dims["depth"] = (1, H, W)
         # delayed like every other observation; float16 halves the ring buffer (2 bytes/px)
         self.depth_hist = torch.zeros(self.hist_len, N, H, W, dtype=torch.float16, device=self.device)
+        self.shape_index_image = None
+        if cfg.proprio_object == "detect":
+            self.shape_index_image = self.camera.allocate_image_shape_index(N, W, H)
+            self.shape_index_view = wp.to_torch(self.shape_index_image)
+            # hit shape -> is it an object's; a miss (0xFFFFFFFF) reads the extra last entry
+            shape_count = self.scene.model.shape_count
+            self.shape_is_object = torch.zeros(shape_count + 1, dtype=torch.bool, device=self.device)
+            self.shape_is_object[self.obj_shape_rows.flatten()] = True
+            # a pixel's ray scaled to unit forward depth: the point at planar depth d is d x this (camera frame,
+            # looking along -z), so a centroid is one weighted sum over the pixels
+            rays = wp.to_torch(self.camera_rays)[:, :, 0, 1].to(self.device)  # (H, W, 3) directions
+            self.ray_per_forward_m = rays / (-rays[..., 2:3])
+            cam = self.camera_tf.numpy()[0]
+            self.camera_pos = torch.tensor(cam[:3], dtype=torch.float32, device=self.device)
+            self.camera_quat = torch.tensor(cam[3:], dtype=torch.float32, device=self.device)
 
     def render_depth(self) -> torch.Tensor:
-        """Planar depth in m, (N, H, W), clipped to [near, far]; misses read far."""
+        """Planar depth in m, (N, H, W), clipped to [near, far]; misses read far. With proprio_object "detect" the
+        same render also writes the hit shape of every pixel (self.shape_index_view)."""
         cfg = self.cfg
         state = self.physics.state_0
         self.scene.model.bvh_refit_shapes(state)
-        self.camera.update(state, self.camera_tf, self.camera_rays, forward_depth_image=self.depth_image)
+        self.camera.update(state, self.camera_tf, self.camera_rays, forward_depth_image=self.depth_image,
+                           shape_index_image=self.shape_index_image)
         d = self.depth_view
         return torch.where(d > 0, d.clamp(cfg.depth_near, cfg.depth_far), torch.full_like(d, cfg.depth_far))
+
+    def detect_object(self, depth: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
+        """(N, 4): the centroid (m, robot base frame) of the object's pixels of the last render, back-projected at
+        `depth` (the noisy frame, (N, H, W) m), and 1 where it has any; 0, 0, 0, 0 where it has none. Its pixels: hit
+        the object, within depth_far, not a dropout hole."""
+        raw = self.depth_view
+        hit = self.shape_index_view.to(torch.int64).clamp(max=self.shape_is_object.numel() - 1)
+        mask = self.shape_is_object[hit] & (raw > 0) & (raw < self.cfg.depth_far) & ~holes
+        weight = mask.float()
+        count = weight.sum((1, 2))
+        centroid_cam = torch.einsum("nhw,hwc->nc", weight * depth, self.ray_per_forward_m) / count.clamp_min(1).unsqueeze(-1)
+        centroid = quat_rotate(self.camera_quat.expand(depth.shape[0], 4), centroid_cam) + self.camera_pos
+        seen = (count > 0).float().unsqueeze(-1)
+        return torch.cat([centroid * seen, seen], -1)
 
     # ------------------------------------------------------------------------------------------
     # public interface
@@ -1078,15 +1125,27 @@ class CatchEnv:
             "proprio": self.obs_hist["proprio"][idx, self.arange],
             "critic": critic,
         }
+        object_now = None
         if cfg.depth:
             depth = self.render_depth()
             depth = depth + cfg.depth_noise * rn(*depth.shape)
             holes = torch.rand(depth.shape, device=dev, generator=g) < cfg.depth_dropout
             depth = torch.where(holes, torch.full_like(depth, cfg.depth_far), depth).clamp(cfg.depth_near, cfg.depth_far)
+            if cfg.proprio_object == "detect":
+                object_now = self.detect_object(depth, holes)
             if fill_history:
                 self.depth_hist[:] = depth.half()
             self.depth_hist[slot] = depth.half()
             obs["depth"] = self.depth_hist[idx, self.arange].float().unsqueeze(1)  # (N, 1, H, W) m
+        if cfg.proprio_object == "oracle":
+            lo, hi, _ = self.obs_fields["obj_pos"]
+            object_now = torch.cat([policy_now[:, lo:hi], thrown], -1)
+        if object_now is not None:
+            hist = self.obs_hist["proprio_object"]
+            if fill_history:
+                hist[:] = object_now
+            hist[slot] = object_now
+            obs["proprio"] = torch.cat([obs["proprio"], hist[idx, self.arange]], -1)
         return obs
 
     def obs_field(self, obs_vec: torch.Tensor, name: str) -> torch.Tensor:

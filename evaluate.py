@@ -239,7 +239,7 @@ class StudentRecurrentPolicy:
         aim = {"depth_camera_target": tuple(self.trained_env["depth_camera_target"])} \
             if "depth_camera_target" in self.trained_env else {}
         return {"depth": True, "depth_width": int(w), "depth_height": int(h), "depth_near": cfg.depth_near,
-                "depth_far": cfg.depth_far, **aim,
+                "depth_far": cfg.depth_far, **aim, "proprio_object": self.trained_env.get("proprio_object", "none"),
                 **{k: self.trained_env[k] for k in TRAINED_ENV_FIELDS if k in self.trained_env}}
 
     def check_env(self, env) -> None:

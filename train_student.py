@@ -129,6 +129,10 @@ class StudentCfg:
     reward_scale: float | None = None
     value_clip: float | None = 0.2  # clip of the value change in normalised units; TeacherCfg.value_clip; None: off
     critic_lr: float = 5e-4  # Adam lr of the critic (its own optimiser, no warm-up: it starts trained); TeacherCfg.lr
+    # what the student's proprio also carries about the object (CatchEnvCfg.proprio_object): "detect", the centroid
+    # of the object's pixels in each depth frame (where a self-filter and background subtraction put it), or
+    # "oracle", the teacher's noisy object position (a diagnosis: the student with perfect localisation); "none"
+    proprio_object: str = "none"
     depth_width: int = 64  # px (CatchEnvCfg.depth_width)
     depth_height: int = 64  # px
     # m, the point the camera behind the robot looks at (CatchEnvCfg.depth_camera_target: level by default); a resumed
@@ -250,6 +254,7 @@ def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     base = dataclass_from_dict(CatchEnvCfg, saved or {})  # CatchEnvCfg.PREDATED: no saved cfg predates all
     env_cfg = dataclasses.replace(base, depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
                                   depth_camera_target=tuple(cfg.depth_camera_target),  # the student's, not the teacher's
+                                  proprio_object=cfg.proprio_object,
                                   throw_curriculum=False, object_curriculum=False, toss_file=None, seed=cfg.seed + rank)
     env = CatchEnv(cfg.num_envs, cfg.device, env_cfg)
     env.load_state_dict(teacher_payload["env"])  # stages as the teacher left them; they no longer move

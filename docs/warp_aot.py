@@ -106,6 +106,10 @@ def main():
     for _ in range(args.steps):
         env.step(torch.rand(args.worlds, env.num_actions) * 2 - 1)
     env.physics.time_collision(1)
+    # the same camera writing each pixel's hit shape too, as CatchEnvCfg.proprio_object "detect" renders it
+    shape_index = env.camera.allocate_image_shape_index(args.worlds, env.cfg.depth_width, env.cfg.depth_height)
+    env.camera.update(env.physics.state_0, env.camera_tf, env.camera_rays, forward_depth_image=env.depth_image,
+                      shape_index_image=shape_index)
     for m in loaded_modules():  # and every module's final state at its default block size
         recorder.compile(m, m.options["block_dim"])
     print(f"built and stepped the CPU scene, compiling {len(recorder.done)} module states for sm_{args.arch}, in "

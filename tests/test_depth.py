@@ -16,7 +16,7 @@ def depth_env(tmp_path_factory):
 
     manifest = write_user_manifest(tmp_path_factory.mktemp("depth_objects"))
     cfg = CatchEnvCfg(manifest=manifest, object_scales=(1.0,), depth=True, depth_noise=0.0, depth_dropout=0.0,
-                      obs_latency_steps=(2, 2), seed=3)
+                      obs_latency_steps=(2, 2), proprio_object="detect", seed=3)
     env = CatchEnv(2, "cpu", cfg)
     env.reset()
     return env
@@ -85,3 +85,48 @@ def test_depth_observation_is_delayed_like_the_others(depth_env):
         if len(frames) > 2:
             # what the student sees now is what the camera saw two steps ago (float16 storage: ~1 mm)
             assert torch.allclose(obs["depth"][:, 0], frames[-3], atol=3e-3)
+
+
+@pytest.mark.parametrize("pos", [(0.9, 0.25, 0.7), (1.6, -0.4, 1.1), (0.55, 0.35, 0.85)])
+def test_the_detected_object_is_where_the_object_is(depth_env, pos):
+    # where the depth frame puts the object (proprio_object "detect"): the centroid of its pixels, back-projected, lies
+    # on the camera's side of its centre by less than its size, sideways and up as much as the object itself
+    env = depth_env
+    place_object(env, 0, pos)
+    depth = env.render_depth()
+    detected = env.detect_object(depth, torch.zeros_like(depth, dtype=torch.bool))[0]
+    assert detected[3] == 1.0, "the object in plain view was not detected"
+    centre, cam = torch.tensor(pos), torch.tensor(scene.CAMERA_POS, dtype=torch.float32)
+    error = detected[:3] - centre
+    assert error.norm() < 0.05, (detected, pos)  # the ball's radius is 3.25 cm, the box's half-diagonal 6.1 cm
+    assert error @ (centre - cam) < 0, "the visible surface is on the camera's side of the centre"
+
+
+def test_an_object_out_of_view_or_in_a_hole_is_not_detected(depth_env):
+    env = depth_env
+    place_object(env, 0, (0.0, 0.0, 50.0))  # parked far above: no pixel sees it
+    depth = env.render_depth()
+    holes = torch.zeros_like(depth, dtype=torch.bool)
+    assert env.detect_object(depth, holes)[0].tolist() == [0.0, 0.0, 0.0, 0.0]
+    place_object(env, 0, (0.9, 0.25, 0.7))
+    depth = env.render_depth()
+    assert env.detect_object(depth, holes)[0, 3] == 1.0
+    # every pixel a dropout hole: the sensor returned nothing, so nothing is detected
+    assert env.detect_object(depth, torch.ones_like(holes))[0].tolist() == [0.0, 0.0, 0.0, 0.0]
+    place_object(env, 0, (3.6, 0.0, 0.6))  # past depth_far (3 m): out of the sensor's range
+    depth = env.render_depth()
+    assert env.detect_object(depth, holes)[0, 3] == 0.0
+
+
+def test_the_detection_reaches_the_student_as_late_as_its_frame(depth_env):
+    env = depth_env
+    assert env.obs_dims["proprio"] == env.obs_fields["mode"][1] + 4
+    detections = []
+    for _ in range(5):
+        obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))
+        depth = env.render_depth()
+        detections.append(env.detect_object(depth, torch.zeros_like(depth, dtype=torch.bool)))
+        assert obs["proprio"].shape == (env.num_envs, env.obs_dims["proprio"])
+        if len(detections) > 2:  # the latency is 2 steps, as for the frame
+            assert torch.allclose(obs["proprio"][:, -4:], detections[-3], atol=1e-5)
+            assert torch.equal(obs["proprio"][:, :-4], obs["policy"][:, :env.obs_fields["mode"][1]])

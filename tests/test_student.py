@@ -732,3 +732,29 @@ def test_the_student_trains_on_the_teachers_env_settings(depth_env_small):
     old = ts.make_env(cfg, {"env": depth_env_small.state_dict()})  # a checkpoint without env settings: the defaults
     assert old.cfg.speed == CatchEnvCfg().speed
     assert tuple(old.cfg.depth_camera_target) == CatchEnvCfg().depth_camera_target
+
+
+def test_a_student_with_the_objects_position_in_its_proprio_is_evaluated_with_it(depth_env_small, tmp_path):
+    """--proprio-object oracle (or detect): the student's env appends the object's 4 numbers to obs["proprio"]; the
+    checkpoint remembers it, so evaluate.py builds the same inputs, and an env without them is a clear error."""
+    from evaluate import CheckpointError, load_student
+
+    payload = {"config": {"env": dataclasses.asdict(dataclasses.replace(depth_env_small.cfg, depth=False))},
+               "env": depth_env_small.state_dict()}
+    cfg = ts.StudentCfg(name="oracle", log_dir=str(tmp_path), device="cpu", num_envs=2, num_minibatches=1, horizon=4,
+                        seq_len=2, depth_width=DEPTH[2], depth_height=DEPTH[1], max_minutes=None, max_updates=1,
+                        checkpoint_every=1, net=TINY_STUDENT, proprio_object="oracle")
+    env = ts.make_env(cfg, payload)
+    base = depth_env_small.obs_dims["proprio"]
+    assert env.obs_dims["proprio"] == base + 4
+    obs = env.reset()
+    for _ in range(3):
+        obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert torch.equal(obs["proprio"][:, base:base + 3], env.obs_field(obs["policy"], "obj_pos"))
+    assert torch.equal(obs["proprio"][:, -1:], env.obs_field(obs["policy"], "thrown"))
+    result = ts.train(cfg, env=env, teacher=tiny_teacher(env.obs_dims), teacher_payload=payload)
+    policy = load_student(result["checkpoint"], "cpu")
+    assert policy.env_overrides()["proprio_object"] == "oracle"
+    policy.check_env(env)
+    with pytest.raises(CheckpointError, match="proprio"):
+        policy.check_env(depth_env_small)
