@@ -104,6 +104,9 @@ def main(argv=None) -> dict:
         if (c.depth_width, c.depth_height) != (act_cfg.depth_width, act_cfg.depth_height):
             p.error(f"{path} sees {c.depth_width}x{c.depth_height} depth, the acting {act_path} "
                     f"{act_cfg.depth_width}x{act_cfg.depth_height}: they cannot share observations")
+        if c.proprio_object != act_cfg.proprio_object:  # the env appends (or not) the object's 4 numbers to proprio
+            p.error(f"{path} has proprio_object {c.proprio_object!r}, the acting {act_path} "
+                    f"{act_cfg.proprio_object!r}: they cannot share observations")
     cfg = dataclasses.replace(act_cfg, device=args.device, num_envs=args.worlds, teacher=args.teacher, seed=args.seed)
     torch.manual_seed(args.seed)
     teacher, payload = ts.load_teacher(cfg.teacher, args.device)

@@ -130,6 +130,11 @@ def test_action_agreement_tells_a_student_on_the_bound_from_one_just_inside(tmp_
                        (["--act", "other.pt"], "must be one of --students"),
                        (["--rollouts", str(agree.WARMUP_ROLLOUTS)], "--rollouts must exceed")):
         assert_refused(agree.main, argv, says, capsys)
+    # students whose envs differ cannot act on one env's observations: refused before any scene is built
+    plain, detecting = str(tmp_path / "plain.pt"), str(tmp_path / "detecting.pt")
+    torch.save({"config": {}}, plain)
+    torch.save({"config": {"proprio_object": "detect"}}, detecting)
+    assert_refused(agree.main, ["--students", plain, detecting], "cannot share observations", capsys)
 
 
 def test_a_snapped_student_puts_near_bound_means_on_the_bound():
@@ -150,3 +155,21 @@ def test_a_snapped_student_puts_near_bound_means_on_the_bound():
     assert torch.equal(snapped.log_std, torch.full((5,), -1.0))
     mean, _, _ = catches.SnappedStudent(FixedStudent(), 0.8, slice(0, 2)).step({}, torch.zeros(1, 4))  # "arm" only
     assert torch.equal(mean, torch.tensor([[0.79, 1.0, -0.95, 0.3, 1.4]]))
+
+
+def test_student_log_plot_smooths_over_trailing_updates_and_refuses_other_logs(tmp_path, capsys):
+    """docs/plot_student_logs.py: the success curve is a trailing mean (the first points average what there is);
+    a CSV that is not a train_student.py log, or a run given without its label, is one clear error."""
+    import plot_student_logs as plot
+    assert plot.smooth([1.0, 2.0, 3.0, 5.0], 2) == [1.0, 1.5, 2.5, 4.0]
+    teacher_log = tmp_path / "teacher.csv"
+    teacher_log.write_text("update,success_rate\n1,0.5\n")
+    with pytest.raises(SystemExit, match="no loss/imitation column"):
+        plot.read_log(str(teacher_log))
+    assert_refused(plot.main, ["--out", str(tmp_path / "x.png"), str(teacher_log)], "give LABEL=CSV", capsys)
+    student_log = tmp_path / "student.csv"
+    student_log.write_text("update,success_rate,loss/imitation\n1,,3.0\n2,0.25,2.5\n3,0.5,2.0\n")
+    assert plot.read_log(str(student_log)) == {"update": [2.0, 3.0], "success_rate": [0.25, 0.5],
+                                               "loss/imitation": [2.5, 2.0]}
+    plot.main(["--out", str(tmp_path / "runs.png"), f"a={student_log}"])
+    assert (tmp_path / "runs.png").stat().st_size > 0

@@ -1,0 +1,93 @@
+"""How well the depth frame locates the thrown object: CatchEnvCfg.proprio_object "detect" against the truth.
+
+The committed teacher catches in its training env (train_student.make_env: its saved settings, frozen curricula,
+random tosses, the student's camera), with the detection on. At every step with the object thrown, the detection the
+student receives (the centroid of the object's pixels in its delayed, noisy frame, back-projected) is compared with
+the object's position as the teacher observes it (obs["policy"], as old as that frame, 1 cm noise), by the object's
+distance from the palm. The student's learnt aux heads are the yardstick: docs/benchmarks.md, "The third student".
+
+Run from the repository root (CPU, ~3 min for the defaults with a warm kernel cache):
+    python docs/object_detect_accuracy.py [--worlds 32] [--steps 260] [--teacher checkpoints/teacher.pt] [--out F.json]
+"""
+import argparse
+import dataclasses
+import json
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+BANDS = (0.0, 0.3, 0.6, 1.2, 3.0, float("inf"))  # m, object to palm (as the aux diagnosis bins them)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--teacher", default="checkpoints/teacher.pt")
+    p.add_argument("--worlds", type=int, default=32)
+    p.add_argument("--steps", type=int, default=260)
+    p.add_argument("--px", type=int, default=64, help="square depth image (px)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="write the table as JSON here")
+    args = p.parse_args(argv)
+    if not os.path.isfile(args.teacher):
+        p.error(f"no such checkpoint: {args.teacher}")
+    if args.worlds < 1 or args.steps < 1 or args.px < 8:
+        p.error("--worlds and --steps must be >= 1, --px >= 8")
+
+    import warp as wp
+    wp.config.enable_backward = False
+    import train_student as ts
+    from models import reset_hidden
+    from tqdm import tqdm
+
+    cfg = ts.StudentCfg(device=args.device, num_envs=args.worlds, num_minibatches=1, teacher=args.teacher,
+                        seed=args.seed, depth_width=args.px, depth_height=args.px, proprio_object="detect")
+    teacher, payload = ts.load_teacher(cfg.teacher, args.device)
+    cfg = ts.fill_from_teacher(cfg, payload)
+    env = ts.make_env(cfg, payload)
+    obs, hidden = env.reset(), teacher.initial_hidden(args.worlds, args.device)
+    band_of, seen, err, count = [], [], [], []
+    with torch.no_grad():
+        for _ in tqdm(range(args.steps), unit="step"):
+            thrown = env.obs_field(obs["policy"], "thrown")[:, 0] > 0.5
+            truth = env.obs_field(obs["policy"], "obj_pos")
+            detect = obs["proprio"][:, -4:]
+            dist = env.obs_field(obs["policy"], "obj_minus_palm").norm(dim=-1)
+            band = torch.bucketize(dist, torch.tensor(BANDS[1:-1], device=dist.device))
+            band_of.append(band[thrown]), seen.append(detect[thrown, 3] > 0.5)
+            err.append((detect[thrown, :3] - truth[thrown]))
+            action, hidden = teacher.act_deterministic({"policy": obs["policy"], "critic": obs["critic"]}, hidden)
+            obs, _, done, _ = env.step(action.clamp(-1.0, 1.0))
+            hidden = reset_hidden(hidden, done)
+    band_of, seen, err = torch.cat(band_of), torch.cat(seen), torch.cat(err)
+    rows = []
+    print(f"{args.worlds} worlds x {args.steps} steps, {args.px}x{args.px}, teacher {args.teacher}: "
+          f"{band_of.numel()} world-steps with the object thrown")
+    print(f"{'object-palm band':>18} | {'steps':>6} | {'detected':>8} | RMS error x/y/z (m), detected steps | median |error|")
+    for b in range(len(BANDS) - 1):
+        sel = band_of == b
+        hit = sel & seen
+        n, k = int(sel.sum()), int(hit.sum())
+        rms = err[hit].pow(2).mean(0).sqrt().tolist() if k else [float("nan")] * 3
+        med = float(err[hit].norm(dim=-1).median()) if k else float("nan")
+        rows.append({"band_m": [BANDS[b], BANDS[b + 1]], "steps": n, "detected": k / n if n else float("nan"),
+                     "rms_xyz_m": rms, "median_error_m": med})
+        print(f"{BANDS[b]:>7.1f}-{BANDS[b + 1]:<4.1f} m    | {n:>6} | {100 * k / max(n, 1):>7.1f}% | "
+              f"{rms[0]:.3f}/{rms[1]:.3f}/{rms[2]:.3f} | {med:.3f}")
+    result = {"teacher": args.teacher, "worlds": args.worlds, "steps": args.steps, "px": args.px,
+              "device": args.device, "seed": args.seed, "bands": rows,
+              "detected_overall": float(seen.float().mean()) if seen.numel() else float("nan"),
+              "env_cfg": {k: v for k, v in dataclasses.asdict(env.cfg).items()
+                          if k in ("depth_noise", "depth_dropout", "obs_latency_steps", "depth_far")}}
+    print(f"detected in {100 * result['detected_overall']:.1f}% of the thrown world-steps")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return result
+
+
+if __name__ == "__main__":
+    main()
