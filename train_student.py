@@ -17,7 +17,9 @@ imitation, each dimension weighted by 1 / sigma_teacher^2 (DextrAH), plus aux_co
 student's estimate of the object's position relative to the palm (DextrAH uses x10), and with --image-aux-coef C,
 C x the error of a head on the image features alone placing the object where each frame saw it; truncated BPTT over
 stored sequences. The student sees only obs["depth"] (the camera behind the robot) and obs["proprio"]; curricula are
-frozen at the teacher's final stage.
+frozen at the teacher's final stage. With --proprio-object detect the proprio also carries where each depth frame
+puts the object (the centroid of its pixels, back-projected): the committed student's recipe is
+    python train_student.py --image-aux-coef 10 --net.image-aux-hidden 128 --proprio-object detect
 
 PPO fine-tuning (issue 5, off by default): with --ppo-coef C > 0, once the start criterion holds (--ppo-start-update
 updates done and, if given, the imitation loss's running mean at most --ppo-start-imitation), the loss becomes

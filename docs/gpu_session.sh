@@ -29,6 +29,9 @@
 #     JOB=/tmp/jobA COPY_TO=/tmp/repoA TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="..." setsid nohup bash docs/gpu_session.sh ... &
 #     JOB=/tmp/jobB COPY_TO=/tmp/repoB TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="... --other" setsid nohup bash ... &
 # and poll both: each run's files are under its COPY_TO (runs/student/), its log under its JOB.
+# The packages travel in parts (../shared/gpu/README.md), each call carrying the working tree too (64 MiB in all): the
+# tree is ~24 MiB since the forty-first session, so make the parts 37 MiB (`PART_MB=37 ../shared/gpu/make-bundle`,
+# or re-split the 45 MiB ones: `cat part.* > all && split -b 37M -d -a 1 all part.`; the SHA256 is unchanged).
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
