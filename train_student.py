@@ -5,6 +5,8 @@ Run (GPU machine; loads the committed teacher by default):
     python train_student.py --resume runs/student_v1/checkpoint.pt --max-minutes 19
 Export the student (and the teacher) policy step to ONNX:
     python train_student.py --checkpoint runs/student_v1/checkpoint.pt --export-onnx student.onnx
+(a student trained with --proprio-object detect reads the detection as its proprio's last 4 entries: the object's
+position in m, robot base frame, and a seen flag, which the caller computes as CatchEnv.detect_object does)
 CPU smoke run (a few worlds, with a warning):
     python train_student.py --max-updates 2 --teacher runs/<teacher run>/checkpoint.pt
 Several GPUs of one host (num_envs per process; gradients, the proprio normaliser and logged statistics averaged over
