@@ -22,6 +22,8 @@ stored sequences. The student sees only obs["depth"] (the camera behind the robo
 frozen at the teacher's final stage. With --proprio-object detect the proprio also carries where each depth frame
 puts the object (the centroid of its pixels, back-projected): the committed student's recipe is
     python train_student.py --image-aux-coef 10 --net.image-aux-hidden 128 --proprio-object detect
+With --teacher-drive-prob B (DAgger's beta, untried on a GPU) a share B of the episodes is driven by the teacher's
+actions instead, so the student also learns in the states of a held object, which its own failed grasps never reach.
 
 PPO fine-tuning (issue 5, off by default): with --ppo-coef C > 0, once the start criterion holds (--ppo-start-update
 updates done and, if given, the imitation loss's running mean at most --ppo-start-imitation), the loss becomes
@@ -109,6 +111,15 @@ class StudentCfg:
     # worse student"). False: the raw means, the committed student's recipe
     label_clamp: bool = False
     action_noise: bool = True  # act with the student's own Gaussian noise (exploration around its mean)
+    # DAgger's mixture policy (Ross et al. 2011, beta): each episode, a world is driven by the teacher's action (its
+    # label, plus the same exploration noise) with this probability, drawn when the episode starts; it falls linearly
+    # to 0 over teacher_drive_updates updates (0: constant). The student steps along (its memory follows the episode)
+    # and learns from every step, so it also sees the held-object states the teacher reaches and a student that
+    # drops the object never does (most of the committed student's failures reach the hand and are not held:
+    # docs/benchmarks.md, "The object's position from the depth frame"). Episodes the teacher drove are left out of
+    # the logged success_rate. 0: pure DAgger, every world the student's. Not with ppo_coef > 0
+    teacher_drive_prob: float = 0.0
+    teacher_drive_updates: int = 0
     # sigma of that noise (action units), overriding exp(student.log_std): the log std is untrained without the PPO
     # term and stays at StudentNetCfg.init_log_std (-1: sigma 0.37, two to three times the teacher's 0.11-0.19 on the
     # arm), and a resumed student keeps its saved one; this sets it for any run (rsl_rl's distillation acts with 0.1).
@@ -172,6 +183,11 @@ def resolve(cfg: StudentCfg) -> StudentCfg:
         raise ValueError(f"image_aux_coef must be >= 0, got {cfg.image_aux_coef}")
     if cfg.image_aux_coef > 0 and not cfg.net.image_aux:
         cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, image_aux=True))
+    if not 0.0 <= cfg.teacher_drive_prob <= 1.0 or cfg.teacher_drive_updates < 0:
+        raise ValueError(f"teacher_drive_prob must be in [0, 1] and teacher_drive_updates >= 0, got "
+                         f"{cfg.teacher_drive_prob} and {cfg.teacher_drive_updates}")
+    if cfg.teacher_drive_prob > 0 and cfg.ppo_coef > 0:
+        raise ValueError("teacher_drive_prob is for pure DAgger: the PPO surrogate is over the student's own actions")
     if cfg.ppo_coef > 0 and not cfg.action_noise:
         raise ValueError("ppo_coef > 0 needs action_noise: the PPO surrogate is over the student's sampled actions")
     if cfg.action_std is not None and (cfg.action_std <= 0 or cfg.ppo_coef > 0):
@@ -235,6 +251,14 @@ class StudentCritic(nn.Module):
                  episode_starts: torch.Tensor) -> torch.Tensor:
         """(T, B, ...) sequences with gradients -> V (T, B) in the value head's (normalised) units."""
         return self.value_head(self.trunk.sequence(self._inputs(obs_seq), hidden0, episode_starts)).squeeze(-1)
+
+
+def teacher_drive_prob(cfg: StudentCfg, counters: dict) -> float:
+    """The probability an episode starting in the next rollout is the teacher's to drive: teacher_drive_prob,
+    falling linearly to 0 at update teacher_drive_updates (constant if that is 0)."""
+    if cfg.teacher_drive_updates == 0:
+        return cfg.teacher_drive_prob
+    return cfg.teacher_drive_prob * max(0.0, 1.0 - counters["update"] / cfg.teacher_drive_updates)
 
 
 def ppo_should_start(cfg: StudentCfg, counters: dict) -> bool:
@@ -317,13 +341,17 @@ def make_buffer(cfg: StudentCfg, env, student: StudentPolicy, critic: StudentCri
 
 @torch.no_grad()
 def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: StudentCfg,
-            critic: StudentCritic | None = None) -> tuple[dict, dict]:
+            critic: StudentCritic | None = None, drive_prob: float = 0.0) -> tuple[dict, dict]:
     """T steps of all worlds with the student acting; stores its inputs and the teacher's labels, and with a critic
     its sampled actions, their log-probs, the values, rewards and dones (the critic draws no random numbers, so the
-    student's actions are the same with or without it)."""
+    student's actions are the same with or without it). With drive_prob > 0, an episode starting in this rollout is
+    driven by the teacher's action with that probability (StudentCfg.teacher_drive_prob); the success counts are of
+    the student's episodes alone."""
     obs, h_s, h_t, starts = cursor["obs"], cursor["h_student"], cursor["h_teacher"], cursor["starts"]
     h_c = cursor.get("h_critic")
-    succ, ended = torch.zeros((), device=env.device), torch.zeros((), device=env.device)
+    driven = cursor.get("teacher_driven", torch.zeros_like(starts))
+    zero = torch.zeros((), device=env.device)
+    succ, ended, driven_steps = zero.clone(), zero.clone(), zero.clone()
     for t in range(cfg.horizon):
         if t % cfg.seq_len == 0:
             buf["h0"][t // cfg.seq_len] = h_s  # the state each stored sequence starts from
@@ -344,8 +372,14 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
             value, h_c = critic.value(obs, h_c)
             buf["values"][t] = value
         mean, _, h_s = student.step(obs, h_s)
+        if cfg.teacher_drive_prob > 0:  # a world keeps its driver until its episode ends (after the decay too)
+            driven = torch.where(starts, torch.rand(starts.shape, device=starts.device) < drive_prob, driven)
+            mean_acted = torch.where(driven.unsqueeze(-1), label, mean)
+            driven_steps += driven.sum()
+        else:
+            mean_acted = mean
         noise_std = torch.exp(student.log_std) if cfg.action_std is None else cfg.action_std
-        action = mean + noise_std * torch.randn_like(mean) if cfg.action_noise else mean
+        action = mean_acted + noise_std * torch.randn_like(mean) if cfg.action_noise else mean_acted
         obs, reward, done, info = env.step(action.clamp(-1.0, 1.0))
         if critic is not None:
             buf["actions"][t] = action
@@ -358,14 +392,14 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
         h_s = reset_hidden(h_s, done)
         h_t = reset_hidden(h_t, done)
         starts = done
-        succ += (done & info["success"]).sum()
-        ended += done.sum()
-    cursor = {"obs": obs, "h_student": h_s, "h_teacher": h_t, "starts": starts}
+        succ += (done & info["success"] & ~driven).sum()
+        ended += (done & ~driven).sum()
+    cursor = {"obs": obs, "h_student": h_s, "h_teacher": h_t, "starts": starts, "teacher_driven": driven}
     if critic is not None:
         # V(s_T) for the bootstrap; its new state is discarded: the next rollout's first step recomputes it from h_c
         buf["last_value"] = critic.value(obs, h_c)[0]
         cursor["h_critic"] = h_c
-    return cursor, {"success": succ, "episodes": ended}
+    return cursor, {"success": succ, "episodes": ended, "teacher_driven_steps": driven_steps}
 
 
 def masked_square_error(est: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -631,7 +665,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
                 if main_rank:
                     bar.write(f"PPO term on from update {counters['update'] + 1} (imitation loss running mean "
                               f"{counters['imitation_ema']})")
-            cursor, roll = collect(env, student, teacher, buf, cursor, cfg, critic)
+            cursor, roll = collect(env, student, teacher, buf, cursor, cfg, critic, teacher_drive_prob(cfg, counters))
             sync()  # once per update, so that the log can split the time between collecting and learning
             t1 = time.time()
             roll = {k: all_reduce_sum_(v) for k, v in roll.items()}  # global success rate
@@ -654,6 +688,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
                    "success_rate": float(roll["success"]) / episodes if episodes else math.nan,
                    "perf/env_steps_per_s": T * N * world / (time.time() - t0), "perf/collect_s": t1 - t0,
                    "perf/learn_s": t2 - t1, "lr": optimizer.param_groups[0]["lr"], **stats}
+            if cfg.teacher_drive_prob > 0:
+                row["dagger/teacher_driven"] = float(roll["teacher_driven_steps"]) / (T * N * world)
             rows.append(row)
             if not main_rank:
                 continue

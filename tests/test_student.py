@@ -209,6 +209,38 @@ def test_dagger_labels_come_from_the_teacher_and_the_student_drives(depth_env_sm
     assert buf["depth"].float().max() <= env.cfg.depth_far and buf["depth"].float().min() >= env.cfg.depth_near - 0.05
 
 
+def test_a_teacher_driven_episode_steps_with_the_teachers_action_until_it_ends(depth_env_small):
+    """StudentCfg.teacher_drive_prob (DAgger's beta): a world drawn for the teacher at its episode's start is stepped
+    with the teacher's action, labelled as always, and keeps that driver until the episode ends, whatever the
+    probability later falls to; its episodes are not counted in the student's success rate."""
+    env = depth_env_small
+    cfg = small_cfg(action_noise=False, teacher_drive_prob=1.0, teacher_drive_updates=10)
+    student = StudentPolicy(env.obs_dims, env.num_actions, StudentNetCfg(rnn_hidden=32, mlp_hidden=(32,)))
+    with torch.no_grad():  # the student would push every joint the other way from the teacher
+        student.action_mean.weight.zero_()
+        student.action_mean.bias.fill_(-0.5)
+    teacher = ConstantTeacher(0.3)
+    buf, cursor = dagger_buffer_and_cursor(env, cfg, student, teacher)
+    cursor, roll = ts.collect(env, student, teacher, buf, cursor, cfg, drive_prob=1.0)
+    assert cursor["teacher_driven"].all()
+    assert torch.allclose(env.prev_action, torch.full_like(env.prev_action, 0.3))
+    assert torch.equal(buf["label"], torch.full_like(buf["label"], 0.3))
+    assert float(roll["teacher_driven_steps"]) == cfg.horizon * cfg.num_envs and float(roll["episodes"]) == 0
+    # the probability has decayed to 0: the episodes under way keep the teacher, a new one is the student's
+    # (world 0 is told its episode starts now; no episode ends in these few steps)
+    starts = torch.zeros(cfg.num_envs, dtype=torch.bool)
+    starts[0] = True
+    cursor, _ = ts.collect(env, student, teacher, buf, dict(cursor, starts=starts), cfg, drive_prob=0.0)
+    assert not cursor["teacher_driven"][0] and cursor["teacher_driven"][1:].all()
+    assert torch.allclose(env.prev_action[1:], torch.full_like(env.prev_action[1:], 0.3))
+    assert torch.allclose(env.prev_action[0], torch.full_like(env.prev_action[0], -0.5))
+    assert [ts.teacher_drive_prob(cfg, {"update": u}) for u in (0, 5, 10, 20)] == [1.0, 0.5, 0.0, 0.0]
+    with pytest.raises(ValueError, match="teacher_drive_prob"):
+        small_cfg(teacher_drive_prob=1.5)
+    with pytest.raises(ValueError, match="pure DAgger"):
+        small_cfg(teacher_drive_prob=0.5, ppo_coef=0.1)
+
+
 def test_action_std_sets_the_students_exploration_noise(depth_env_small):
     # the student's log std is untrained without the PPO term (sigma 0.37 from init_log_std -1, kept by a resume):
     # action_std is how a run acts with less noise, a resumed one included
