@@ -23,7 +23,7 @@ frozen at the teacher's final stage. With --proprio-object detect the proprio al
 puts the object (the centroid of its pixels, back-projected): the committed student's recipe is
     python train_student.py --image-aux-coef 10 --net.image-aux-hidden 128 --proprio-object detect
 With --teacher-drive-prob B (DAgger's beta, untried on a GPU) a share B of the episodes is driven by the teacher's
-actions instead, so the student also learns in the states of a held object, which its own failed grasps never reach.
+actions instead, so the student also learns in the states of the teacher's approach, which its own arm never reaches.
 
 PPO fine-tuning (issue 5, off by default): with --ppo-coef C > 0, once the start criterion holds (--ppo-start-update
 updates done and, if given, the imitation loss's running mean at most --ppo-start-imitation), the loss becomes
@@ -114,10 +114,11 @@ class StudentCfg:
     # DAgger's mixture policy (Ross et al. 2011, beta): each episode, a world is driven by the teacher's action (its
     # label, plus the same exploration noise) with this probability, drawn when the episode starts; it falls linearly
     # to 0 over teacher_drive_updates updates (0: constant). The student steps along (its memory follows the episode)
-    # and learns from every step, so it also sees the held-object states the teacher reaches and a student that
-    # drops the object never does (most of the committed student's failures reach the hand and are not held:
-    # docs/benchmarks.md, "The object's position from the depth frame"). Episodes the teacher drove are left out of
-    # the logged success_rate. 0: pure DAgger, every world the student's. Not with ppo_coef > 0
+    # and learns from every step, so it also sees the states of the teacher's approach and of a held object, which
+    # its own arm never reaches (with the teacher's arm the committed student's own hand catches 49.5% in its
+    # training env, against 33.9% with its own: docs/benchmarks.md, "The object's position from the depth frame").
+    # Episodes the teacher drove are left out of the logged success_rate. 0: pure DAgger, every world the student's.
+    # Not with ppo_coef > 0
     teacher_drive_prob: float = 0.0
     teacher_drive_updates: int = 0
     # sigma of that noise (action units), overriding exp(student.log_std): the log std is untrained without the PPO

@@ -8,6 +8,7 @@ episodes; run the two modes at once, one per core):
     python docs/student_train_catches.py --checkpoint runs/student/checkpoint.pt --rollouts 40 --worlds 32
     python docs/student_train_catches.py --snap 0.8   # means past 0.8 in magnitude put on the bound
     python docs/student_train_catches.py --snap 0.8 --snap-only hand   # the hand's alone
+    python docs/student_train_catches.py --teacher-takes hand [--teacher-within 0.3]   # the teacher's hand (near)
 
 Why: the training log (`success_rate` in progress.csv) and the evaluation protocol read a student differently (the
 update-423 student logged 0.13 and evaluates at 0.17). This builds the env exactly as train_student.py does
@@ -52,6 +53,44 @@ class SnappedStudent:
         return snapped, aux, hidden
 
 
+class RecordingTeacher:
+    """The teacher, keeping its last deterministic action: collect labels each step before the student acts, so
+    TeacherPartStudent reads the label of the same step."""
+
+    def __init__(self, teacher):
+        self.teacher, self.last = teacher, None
+
+    def __getattr__(self, name):
+        return getattr(self.teacher, name)
+
+    def act_deterministic(self, obs, hidden):
+        action, hidden = self.teacher.act_deterministic(obs, hidden)
+        self.last = action
+        return action, hidden
+
+
+class TeacherPartStudent:
+    """The student with the action means of `columns` replaced by the teacher's on the same step (only where the
+    object is within `within_m` of the palm as the teacher observes it, if given): which part of the action holds the
+    student back."""
+
+    def __init__(self, student, teacher: RecordingTeacher, columns: slice, env, within_m: float | None = None):
+        self.student, self.teacher, self.columns, self.env, self.within_m = student, teacher, columns, env, within_m
+
+    def __getattr__(self, name):
+        return getattr(self.student, name)
+
+    def step(self, obs, hidden):
+        mean, aux, hidden = self.student.step(obs, hidden)
+        taken = self.teacher.last[:, self.columns]
+        if self.within_m is not None:
+            near = self.env.obs_field(obs["policy"], "obj_minus_palm").norm(dim=-1, keepdim=True) < self.within_m
+            taken = torch.where(near, taken, mean[:, self.columns])
+        mixed = mean.clone()
+        mixed[:, self.columns] = taken
+        return mixed, aux, hidden
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", default="checkpoints/student.pt")
@@ -63,6 +102,11 @@ def main(argv=None) -> dict:
                    help="put every action mean at least this far from 0 on its bound (a test of a student whose "
                         "means stop short of it: docs/benchmarks.md, \"Clamped labels and less noise\")")
     p.add_argument("--snap-only", choices=("arm", "hand"), default=None, help="snap only these actions' means")
+    p.add_argument("--teacher-takes", choices=("arm", "hand", "all"), default=None,
+                   help="act with the teacher's action means for these actions (the student's for the rest; all: the "
+                        "teacher acts, the student steps along)")
+    p.add_argument("--teacher-within", type=float, default=None,
+                   help="m; with --teacher-takes, only where the object is this near the palm")
     p.add_argument("--rollouts", type=int, default=100, help="of StudentCfg.horizon steps each")
     p.add_argument("--worlds", type=int, default=64)
     p.add_argument("--device", default="cpu")
@@ -77,6 +121,10 @@ def main(argv=None) -> dict:
         p.error("--snap-only needs --snap")
     if args.snap is not None and not 0 < args.snap <= 1:
         p.error(f"--snap must be in (0, 1] (action units), got {args.snap!r}")
+    if args.teacher_within is not None and (args.teacher_takes is None or not args.teacher_within > 0):
+        p.error("--teacher-within needs --teacher-takes and a distance > 0 (m)")
+    if args.teacher_takes and args.snap is not None:
+        p.error("--teacher-takes and --snap are separate diagnoses: give one")
     if args.rollouts <= WARMUP_ROLLOUTS:
         p.error(f"--rollouts must exceed the {WARMUP_ROLLOUTS} warm-up rollouts that are not counted")
     for path in (args.checkpoint, args.teacher):
@@ -103,6 +151,11 @@ def main(argv=None) -> dict:
     if args.snap is not None:
         import scene
         student = SnappedStudent(student, args.snap, scene.ACTION_GROUPS.get(args.snap_only, slice(None)))
+    if args.teacher_takes:
+        import scene
+        teacher = RecordingTeacher(teacher)
+        columns = scene.ACTION_GROUPS.get(args.teacher_takes, slice(None))
+        student = TeacherPartStudent(student, teacher, columns, env, args.teacher_within)
     buf = ts.make_buffer(cfg, env, student)
     n = cfg.num_envs
     cursor = {"obs": env.reset(), "h_student": student.initial_hidden(n, args.device),
@@ -121,10 +174,14 @@ def main(argv=None) -> dict:
     noise_std = (torch.exp(student.log_std).mean().item() if cfg.action_std is None else cfg.action_std) \
         if args.noise else 0.0
     result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "snap": args.snap,
-              "snap_only": args.snap_only, "worlds": n, "rollouts": args.rollouts, "caught": caught,
+              "snap_only": args.snap_only, "teacher_takes": args.teacher_takes, "teacher_within_m": args.teacher_within,
+              "worlds": n, "rollouts": args.rollouts, "caught": caught,
               "episodes": episodes, "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
               "wall_s": time.time() - t0, "device": args.device}
     snapped = '' if args.snap is None else f", {args.snap_only or 'all'} means snapped past {args.snap:.2f}"
+    if args.teacher_takes:
+        snapped += f", the teacher's {args.teacher_takes}" + \
+            ("" if args.teacher_within is None else f" within {args.teacher_within:g} m of the palm")
     print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}{snapped}: {int(caught)} of "
           f"{int(episodes)} episodes caught, {100 * result['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
     if args.out:

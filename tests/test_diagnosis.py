@@ -173,3 +173,34 @@ def test_student_log_plot_smooths_over_trailing_updates_and_refuses_other_logs(t
                                                "loss/imitation": [2.5, 2.0]}
     plot.main(["--out", str(tmp_path / "runs.png"), f"a={student_log}"])
     assert (tmp_path / "runs.png").stat().st_size > 0
+
+
+def test_the_teachers_part_replaces_the_students_on_the_same_step_and_only_near_the_palm_if_asked(capsys):
+    """docs/student_train_catches.py --teacher-takes hand [--teacher-within M]: the env is stepped with the student's
+    arm and the teacher's hand action of that step (the label collect has just asked for); with a distance, the
+    teacher's only where the object is that near the palm."""
+    import student_train_catches as catches
+
+    class FixedTeacher:
+        def act_deterministic(self, obs, hidden):
+            return torch.full((2, 4), 0.7), hidden
+
+    class FixedStudent:
+        def step(self, obs, hidden):
+            return torch.full((2, 4), -0.2), torch.zeros(2, 3), hidden
+
+    class Env:  # the object 0.1 m from the palm in world 0, 1 m in world 1
+        @staticmethod
+        def obs_field(policy_obs, name):
+            assert name == "obj_minus_palm"
+            return policy_obs
+
+    obs = {"policy": torch.tensor([[0.1, 0.0, 0.0], [0.0, 1.0, 0.0]])}
+    teacher = catches.RecordingTeacher(FixedTeacher())
+    teacher.act_deterministic(obs, None)
+    mean, _, _ = catches.TeacherPartStudent(FixedStudent(), teacher, slice(2, 4), Env()).step(obs, None)
+    assert torch.equal(mean, torch.tensor([[-0.2, -0.2, 0.7, 0.7]] * 2))
+    mean, _, _ = catches.TeacherPartStudent(FixedStudent(), teacher, slice(2, 4), Env(), within_m=0.3).step(obs, None)
+    assert torch.equal(mean, torch.tensor([[-0.2, -0.2, 0.7, 0.7], [-0.2, -0.2, -0.2, -0.2]]))
+    assert_refused(catches.main, ["--teacher-within", "0.3"], "--teacher-within needs --teacher-takes", capsys)
+    assert_refused(catches.main, ["--teacher-takes", "hand", "--snap", "0.8"], "give one", capsys)
