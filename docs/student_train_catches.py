@@ -9,6 +9,7 @@ episodes; run the two modes at once, one per core):
     python docs/student_train_catches.py --snap 0.8   # means past 0.8 in magnitude put on the bound
     python docs/student_train_catches.py --snap 0.8 --snap-only hand   # the hand's alone
     python docs/student_train_catches.py --teacher-takes hand [--teacher-within 0.3]   # the teacher's hand (near)
+    python docs/student_train_catches.py --teacher-takes arm --teacher-beyond 0.6   # its arm while the object is far
 
 Why: the training log (`success_rate` in progress.csv) and the evaluation protocol read a student differently (the
 update-423 student logged 0.13 and evaluates at 0.17). This builds the env exactly as train_student.py does
@@ -71,11 +72,13 @@ class RecordingTeacher:
 
 class TeacherPartStudent:
     """The student with the action means of `columns` replaced by the teacher's on the same step (only where the
-    object is within `within_m` of the palm as the teacher observes it, if given): which part of the action holds the
-    student back."""
+    object is within `within_m` of the palm as the teacher observes it, or at least `beyond_m` from it, if given):
+    which part of the action, and when, holds the student back."""
 
-    def __init__(self, student, teacher: RecordingTeacher, columns: slice, env, within_m: float | None = None):
-        self.student, self.teacher, self.columns, self.env, self.within_m = student, teacher, columns, env, within_m
+    def __init__(self, student, teacher: RecordingTeacher, columns: slice, env, within_m: float | None = None,
+                 beyond_m: float | None = None, when: str = "always"):
+        self.student, self.teacher, self.columns, self.env = student, teacher, columns, env
+        self.within_m, self.beyond_m, self.when = within_m, beyond_m, when
 
     def __getattr__(self, name):
         return getattr(self.student, name)
@@ -83,9 +86,14 @@ class TeacherPartStudent:
     def step(self, obs, hidden):
         mean, aux, hidden = self.student.step(obs, hidden)
         taken = self.teacher.last[:, self.columns]
-        if self.within_m is not None:
-            near = self.env.obs_field(obs["policy"], "obj_minus_palm").norm(dim=-1, keepdim=True) < self.within_m
-            taken = torch.where(near, taken, mean[:, self.columns])
+        teachers = torch.ones(mean.shape[0], 1, dtype=torch.bool, device=mean.device)
+        if self.within_m is not None or self.beyond_m is not None:
+            dist = self.env.obs_field(obs["policy"], "obj_minus_palm").norm(dim=-1, keepdim=True)
+            teachers &= dist < self.within_m if self.within_m is not None else dist >= self.beyond_m
+        if self.when != "always":  # before the throw the object is parked far away: "beyond" alone includes the wait
+            thrown = self.env.obs_field(obs["policy"], "thrown") > 0.5
+            teachers &= thrown if self.when == "thrown" else ~thrown
+        taken = torch.where(teachers, taken, mean[:, self.columns])
         mixed = mean.clone()
         mixed[:, self.columns] = taken
         return mixed, aux, hidden
@@ -107,6 +115,10 @@ def main(argv=None) -> dict:
                         "teacher acts, the student steps along)")
     p.add_argument("--teacher-within", type=float, default=None,
                    help="m; with --teacher-takes, only where the object is this near the palm")
+    p.add_argument("--teacher-beyond", type=float, default=None,
+                   help="m; with --teacher-takes, only where the object is at least this far from the palm")
+    p.add_argument("--teacher-when", choices=("always", "thrown", "waiting"), default="always",
+                   help="with --teacher-takes, only once the object is thrown, or only in the wait before the throw")
     p.add_argument("--rollouts", type=int, default=100, help="of StudentCfg.horizon steps each")
     p.add_argument("--worlds", type=int, default=64)
     p.add_argument("--device", default="cpu")
@@ -121,8 +133,13 @@ def main(argv=None) -> dict:
         p.error("--snap-only needs --snap")
     if args.snap is not None and not 0 < args.snap <= 1:
         p.error(f"--snap must be in (0, 1] (action units), got {args.snap!r}")
-    if args.teacher_within is not None and (args.teacher_takes is None or not args.teacher_within > 0):
-        p.error("--teacher-within needs --teacher-takes and a distance > 0 (m)")
+    for flag, dist in (("--teacher-within", args.teacher_within), ("--teacher-beyond", args.teacher_beyond)):
+        if dist is not None and (args.teacher_takes is None or not dist > 0):
+            p.error(f"{flag} needs --teacher-takes and a distance > 0 (m)")
+    if args.teacher_when != "always" and args.teacher_takes is None:
+        p.error("--teacher-when needs --teacher-takes")
+    if args.teacher_within is not None and args.teacher_beyond is not None:
+        p.error("give --teacher-within or --teacher-beyond, not both")
     if args.teacher_takes and args.snap is not None:
         p.error("--teacher-takes and --snap are separate diagnoses: give one")
     if args.rollouts <= WARMUP_ROLLOUTS:
@@ -155,7 +172,8 @@ def main(argv=None) -> dict:
         import scene
         teacher = RecordingTeacher(teacher)
         columns = scene.ACTION_GROUPS.get(args.teacher_takes, slice(None))
-        student = TeacherPartStudent(student, teacher, columns, env, args.teacher_within)
+        student = TeacherPartStudent(student, teacher, columns, env, args.teacher_within, args.teacher_beyond,
+                                     args.teacher_when)
     buf = ts.make_buffer(cfg, env, student)
     n = cfg.num_envs
     cursor = {"obs": env.reset(), "h_student": student.initial_hidden(n, args.device),
@@ -175,13 +193,16 @@ def main(argv=None) -> dict:
         if args.noise else 0.0
     result = {"checkpoint": args.checkpoint, "noise": args.noise, "noise_std_mean": noise_std, "snap": args.snap,
               "snap_only": args.snap_only, "teacher_takes": args.teacher_takes, "teacher_within_m": args.teacher_within,
+              "teacher_beyond_m": args.teacher_beyond, "teacher_when": args.teacher_when,
               "worlds": n, "rollouts": args.rollouts, "caught": caught,
               "episodes": episodes, "success_rate": caught / episodes if episodes else math.nan, "wilson95": [lo, hi],
               "wall_s": time.time() - t0, "device": args.device}
     snapped = '' if args.snap is None else f", {args.snap_only or 'all'} means snapped past {args.snap:.2f}"
     if args.teacher_takes:
         snapped += f", the teacher's {args.teacher_takes}" + \
-            ("" if args.teacher_within is None else f" within {args.teacher_within:g} m of the palm")
+            ("" if args.teacher_within is None else f" within {args.teacher_within:g} m of the palm") + \
+            ("" if args.teacher_beyond is None else f" from {args.teacher_beyond:g} m of the palm out") + \
+            ("" if args.teacher_when == "always" else f", {args.teacher_when} steps only")
     print(f"{'noisy (sigma %.3f)' % noise_std if args.noise else 'deterministic'}{snapped}: {int(caught)} of "
           f"{int(episodes)} episodes caught, {100 * result['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
     if args.out:

@@ -202,5 +202,9 @@ def test_the_teachers_part_replaces_the_students_on_the_same_step_and_only_near_
     assert torch.equal(mean, torch.tensor([[-0.2, -0.2, 0.7, 0.7]] * 2))
     mean, _, _ = catches.TeacherPartStudent(FixedStudent(), teacher, slice(2, 4), Env(), within_m=0.3).step(obs, None)
     assert torch.equal(mean, torch.tensor([[-0.2, -0.2, 0.7, 0.7], [-0.2, -0.2, -0.2, -0.2]]))
+    mean, _, _ = catches.TeacherPartStudent(FixedStudent(), teacher, slice(2, 4), Env(), beyond_m=0.3).step(obs, None)
+    assert torch.equal(mean, torch.tensor([[-0.2, -0.2, -0.2, -0.2], [-0.2, -0.2, 0.7, 0.7]]))
     assert_refused(catches.main, ["--teacher-within", "0.3"], "--teacher-within needs --teacher-takes", capsys)
+    assert_refused(catches.main, ["--teacher-takes", "arm", "--teacher-within", "0.3", "--teacher-beyond", "0.6"],
+                   "not both", capsys)
     assert_refused(catches.main, ["--teacher-takes", "hand", "--snap", "0.8"], "give one", capsys)
