@@ -1138,8 +1138,7 @@ class CatchEnv:
             self.depth_hist[slot] = depth.half()
             obs["depth"] = self.depth_hist[idx, self.arange].float().unsqueeze(1)  # (N, 1, H, W) m
         if cfg.proprio_object == "oracle":
-            lo, hi, _ = self.obs_fields["obj_pos"]
-            object_now = torch.cat([policy_now[:, lo:hi], thrown], -1)
+            object_now = torch.cat([self.obs_field(policy_now, "obj_pos"), thrown], -1)
         if object_now is not None:
             hist = self.obs_hist["proprio_object"]
             if fill_history:

@@ -150,6 +150,7 @@ def main(argv=None) -> dict:
 
     import warp as wp
     wp.config.enable_backward = False
+    import scene
     import train_student as ts
     from evaluate import wilson
     from models import dataclass_from_dict, load_policy
@@ -166,10 +167,8 @@ def main(argv=None) -> dict:
     student, _ = load_policy(args.checkpoint, args.device, "student")
     student.eval()
     if args.snap is not None:
-        import scene
         student = SnappedStudent(student, args.snap, scene.ACTION_GROUPS.get(args.snap_only, slice(None)))
     if args.teacher_takes:
-        import scene
         teacher = RecordingTeacher(teacher)
         columns = scene.ACTION_GROUPS.get(args.teacher_takes, slice(None))
         student = TeacherPartStudent(student, teacher, columns, env, args.teacher_within, args.teacher_beyond,
