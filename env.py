@@ -56,6 +56,10 @@ MODE_NAMES = ("underhand", "overhand")  # the throw mode: 0 and 1 in obs, info["
 BLOWUP_CAUSES = ("nonfinite", "arm_joint_speed", "hand_joint_speed", "object_speed", "object_spin")
 
 
+# how many numbers each CatchEnvCfg.proprio_object appends to obs["proprio"]
+PROPRIO_OBJECT_SIZE = {"none": 0, "detect": 4, "oracle": 4, "detect_vel": 8, "oracle_vel": 8}
+
+
 @dataclass
 class CatchEnvCfg:
     """Every field: unit, and the paper (source paper) or another source where there is one."""
@@ -199,8 +203,14 @@ class CatchEnvCfg:
     #   hit shape says which, less the dropout holes and the returns past depth_far. Needs depth.
     # "oracle": the object's position as the teacher observes it (1 cm noise, same latency) and whether it has been
     #   thrown: a diagnosis, the student with perfect localisation, not a depth-only student.
+    # "detect_vel", "oracle_vel": the same four, then the object's velocity (m/s, base frame) and whether it is known:
+    #   for "detect_vel" a least-squares fit of a throw under nominal gravity through the last detect_vel_frames
+    #   detections since the throw (what a tracker on the detections gives; it needs two; then the share of those
+    #   frames that saw the object, 0 where the velocity is unknown), for "oracle_vel" the
+    #   teacher's observed velocity (0.1 m/s noise) and the thrown flag
     # "none": obs["proprio"] is the robot's state alone
     proprio_object: str = "none"
+    detect_vel_frames: int = 8  # control steps (20 ms each) of detections the "detect_vel" fit spans
     seed: int = 0
     # fields added after checkpoints were first written, and the value the older checkpoints' runs had
     # (models.dataclass_from_dict fills them in, as StudentNetCfg.PREDATED for the student's net)
@@ -261,10 +271,14 @@ class CatchEnvCfg:
             raise ValueError(f"CatchEnvCfg.hand_action: only 'absolute' is implemented, got {self.hand_action!r}")
         if self.objects_start < 1:
             raise ValueError("CatchEnvCfg.objects_start must be >= 1")
-        if self.proprio_object not in ("none", "detect", "oracle"):
-            raise ValueError(f"CatchEnvCfg.proprio_object must be 'none', 'detect' or 'oracle', got {self.proprio_object!r}")
-        if self.proprio_object == "detect" and not self.depth:
-            raise ValueError("CatchEnvCfg.proprio_object='detect' reads the depth frame: it needs depth=True")
+        if self.proprio_object not in PROPRIO_OBJECT_SIZE:
+            raise ValueError(f"CatchEnvCfg.proprio_object must be one of {sorted(PROPRIO_OBJECT_SIZE)}, "
+                             f"got {self.proprio_object!r}")
+        if self.proprio_object.startswith("detect") and not self.depth:
+            raise ValueError(f"CatchEnvCfg.proprio_object={self.proprio_object!r} reads the depth frame: it needs depth=True")
+        if self.detect_vel_frames < 2:
+            raise ValueError(f"CatchEnvCfg.detect_vel_frames must be >= 2 (a velocity needs two detections), "
+                             f"got {self.detect_vel_frames}")
         aim = [float(v) for v in self.depth_camera_target]
         if len(aim) != 3 or math.dist(aim, scene.CAMERA_POS) < 0.1:
             raise ValueError(f"CatchEnvCfg.depth_camera_target must be a point (x, y, z) in m at least 0.1 m from the "
@@ -491,9 +505,12 @@ class CatchEnv:
             at += size
         self.obs_dims = {"proprio": self.obs_fields["mode"][1], "policy": at, "critic": at}
         self.obs_hist = {k: z(self.hist_len, N, d) for k, d in self.obs_dims.items() if k != "critic"}
-        if cfg.proprio_object != "none":  # obs["proprio"] = the robot's state, then the object's 4 numbers
-            self.obs_hist["proprio_object"] = z(self.hist_len, N, 4)
-            self.obs_dims["proprio"] += 4
+        object_size = PROPRIO_OBJECT_SIZE[cfg.proprio_object]
+        if object_size:  # obs["proprio"] = the robot's state, then the object's numbers
+            self.obs_hist["proprio_object"] = z(self.hist_len, N, object_size)
+            self.obs_dims["proprio"] += object_size
+        if cfg.proprio_object == "detect_vel":  # the last detections since the throw, undelayed, slot t % frames
+            self.detect_window = z(cfg.detect_vel_frames, N, 4)
         if cfg.depth:
             self._build_camera()
         self.act_hist = z(self.hist_len, N, self.num_actions)
@@ -514,7 +531,7 @@ class CatchEnv:
         # delayed like every other observation; float16 halves the ring buffer (2 bytes/px)
         self.depth_hist = torch.zeros(self.hist_len, N, H, W, dtype=torch.float16, device=self.device)
         self.shape_index_image = None
-        if cfg.proprio_object == "detect":
+        if cfg.proprio_object.startswith("detect"):
             self.shape_index_image = self.camera.allocate_image_shape_index(N, W, H)
             self.shape_index_view = wp.to_torch(self.shape_index_image)
             # hit shape -> is it an object's; a miss (0xFFFFFFFF) reads the extra last entry
@@ -553,6 +570,33 @@ class CatchEnv:
         centroid = quat_rotate(self.camera_quat.expand(depth.shape[0], 4), centroid_cam) + self.camera_pos
         seen = (count > 0).float().unsqueeze(-1)
         return torch.cat([centroid * seen, seen], -1)
+
+    def track_object(self, detection: torch.Tensor, tracking: torch.Tensor, restart: bool = False) -> torch.Tensor:
+        """(N, 4): the object's velocity now (m/s, base frame) and, where it is known, the share of the frames that
+        saw the object (0 where not known), from the last
+        cfg.detect_vel_frames detections (`detection`, (N, 4) from detect_object, joins them): the weighted
+        least-squares fit of p(tau) = p0 + v tau + g tau^2 / 2 (nominal gravity, tau <= 0 the detections' ages),
+        weights 1 where seen. Where `tracking` (N, 1) is 0 (before the throw, or the episode's first step) the
+        world's detections are dropped, so a new throw never borrows the last episode's; the velocity is known once
+        two seen detections are in the window. restart: forget all worlds'."""
+        window = self.detect_window
+        if restart:
+            window.zero_()
+        window.mul_(tracking.unsqueeze(0))
+        frames = window.shape[0]
+        window[self.t % frames] = detection * tracking
+        age_steps = (self.t - torch.arange(frames, device=self.device)) % frames
+        tau = (-age_steps.float() * self.control_dt).view(frames, 1, 1)  # s, (K, 1, 1)
+        weight = window[..., 3:4]  # (K, N, 1)
+        ballistic = window[..., :3] - 0.5 * self.nominal_gravity * tau ** 2  # p0 + v tau where the fit holds
+        count = weight.sum(0)  # (N, 1)
+        tau_mean = (weight * tau).sum(0) / count.clamp_min(1.0)
+        pos_mean = (weight * ballistic).sum(0) / count.clamp_min(1.0)
+        tau_dev = weight * (tau - tau_mean)  # (K, N, 1), zero where unseen
+        spread = (tau_dev * (tau - tau_mean)).sum(0)  # s^2, 0 unless two seen detections differ in age
+        known = (spread > 1e-8).float()
+        velocity = (tau_dev * (ballistic - pos_mean)).sum(0) / spread.clamp_min(1e-8) * known
+        return torch.cat([velocity, known * count / frames], -1)  # how sure: the share of the frames that saw it
 
     # ------------------------------------------------------------------------------------------
     # public interface
@@ -1131,14 +1175,20 @@ class CatchEnv:
             depth = depth + cfg.depth_noise * rn(*depth.shape)
             holes = torch.rand(depth.shape, device=dev, generator=g) < cfg.depth_dropout
             depth = torch.where(holes, torch.full_like(depth, cfg.depth_far), depth).clamp(cfg.depth_near, cfg.depth_far)
-            if cfg.proprio_object == "detect":
+            if cfg.proprio_object.startswith("detect"):
                 object_now = self.detect_object(depth, holes)
+                if cfg.proprio_object == "detect_vel":
+                    # a world reset this step may be thrown already (a refresh in the same step): episode_step 0
+                    tracking = thrown * (self.episode_step > 0).float().unsqueeze(-1)
+                    object_now = torch.cat([object_now, self.track_object(object_now, tracking, fill_history)], -1)
             if fill_history:
                 self.depth_hist[:] = depth.half()
             self.depth_hist[slot] = depth.half()
             obs["depth"] = self.depth_hist[idx, self.arange].float().unsqueeze(1)  # (N, 1, H, W) m
-        if cfg.proprio_object == "oracle":
+        if cfg.proprio_object.startswith("oracle"):
             object_now = torch.cat([self.obs_field(policy_now, "obj_pos"), thrown], -1)
+            if cfg.proprio_object == "oracle_vel":
+                object_now = torch.cat([object_now, self.obs_field(policy_now, "obj_vel") * thrown, thrown], -1)
         if object_now is not None:
             hist = self.obs_hist["proprio_object"]
             if fill_history:

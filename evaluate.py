@@ -164,7 +164,8 @@ TRAINED_PHYSICS_FIELDS = ("physics_dt", "substeps", "collide_every")
 # CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses, what its actions mean, its physics
 # (the object's contacts: every checkpoint before the thirty-fifth session learned under "max" and "variant_default")
 TRAINED_ENV_FIELDS = ("overhand_pose", "arm_action", "arm_action_scale", "palm_speed", "palm_rate", "ik_damping",
-                      "ik_rotation_weight", "object_friction_rule", "object_solref") + TRAINED_PHYSICS_FIELDS
+                      "ik_rotation_weight", "object_friction_rule", "object_solref", "detect_vel_frames") + \
+    TRAINED_PHYSICS_FIELDS
 
 
 class RecurrentPolicy:

@@ -6,7 +6,8 @@ Run (GPU machine; loads the committed teacher by default):
 Export the student (and the teacher) policy step to ONNX:
     python train_student.py --checkpoint runs/student_v1/checkpoint.pt --export-onnx student.onnx
 (a student trained with --proprio-object detect reads the detection as its proprio's last 4 entries: the object's
-position in m, robot base frame, and a seen flag, which the caller computes as CatchEnv.detect_object does)
+position in m, robot base frame, and a seen flag, which the caller computes as CatchEnv.detect_object does; with
+detect_vel 4 more follow, the velocity and its share of seen frames, as CatchEnv.track_object fits them)
 CPU smoke run (a few worlds, with a warning):
     python train_student.py --max-updates 2 --teacher runs/<teacher run>/checkpoint.pt
 Several GPUs of one host (num_envs per process; gradients, the proprio normaliser and logged statistics averaged over
@@ -146,9 +147,12 @@ class StudentCfg:
     value_clip: float | None = 0.2  # clip of the value change in normalised units; TeacherCfg.value_clip; None: off
     critic_lr: float = 5e-4  # Adam lr of the critic (its own optimiser, no warm-up: it starts trained); TeacherCfg.lr
     # what the student's proprio also carries about the object (CatchEnvCfg.proprio_object): "detect", the centroid
-    # of the object's pixels in each depth frame (where a self-filter and background subtraction put it), or
-    # "oracle", the teacher's noisy object position (a diagnosis: the student with perfect localisation); "none"
+    # of the object's pixels in each depth frame (where a self-filter and background subtraction put it);
+    # "detect_vel", that and its velocity fitted through the last detect_vel_frames detections; "oracle" and
+    # "oracle_vel", the teacher's noisy object position (and velocity): diagnoses, the student with perfect
+    # localisation; "none"
     proprio_object: str = "none"
+    detect_vel_frames: int = 8  # control steps of detections the "detect_vel" fit spans (CatchEnvCfg.detect_vel_frames)
     depth_width: int = 64  # px (CatchEnvCfg.depth_width)
     depth_height: int = 64  # px
     # m, the point the camera behind the robot looks at (CatchEnvCfg.depth_camera_target: level by default); a resumed
@@ -283,7 +287,7 @@ def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     base = dataclass_from_dict(CatchEnvCfg, saved or {})  # CatchEnvCfg.PREDATED: no saved cfg predates all
     env_cfg = dataclasses.replace(base, depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
                                   depth_camera_target=tuple(cfg.depth_camera_target),  # the student's, not the teacher's
-                                  proprio_object=cfg.proprio_object,
+                                  proprio_object=cfg.proprio_object, detect_vel_frames=cfg.detect_vel_frames,
                                   throw_curriculum=False, object_curriculum=False, toss_file=None, seed=cfg.seed + rank)
     env = CatchEnv(cfg.num_envs, cfg.device, env_cfg)
     env.load_state_dict(teacher_payload["env"])  # stages as the teacher left them; they no longer move

@@ -16,7 +16,7 @@ def depth_env(tmp_path_factory):
 
     manifest = write_user_manifest(tmp_path_factory.mktemp("depth_objects"))
     cfg = CatchEnvCfg(manifest=manifest, object_scales=(1.0,), depth=True, depth_noise=0.0, depth_dropout=0.0,
-                      obs_latency_steps=(2, 2), proprio_object="detect", seed=3)
+                      obs_latency_steps=(2, 2), proprio_object="detect_vel", seed=3)
     env = CatchEnv(2, "cpu", cfg)
     env.reset()
     return env
@@ -120,7 +120,7 @@ def test_an_object_out_of_view_or_in_a_hole_is_not_detected(depth_env):
 
 def test_the_detection_reaches_the_student_as_late_as_its_frame(depth_env):
     env = depth_env
-    assert env.obs_dims["proprio"] == env.obs_fields["mode"][1] + 4
+    assert env.obs_dims["proprio"] == env.obs_fields["mode"][1] + 8  # "detect_vel": the detection, then the fit
     detections = []
     for _ in range(5):
         obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))
@@ -128,5 +128,37 @@ def test_the_detection_reaches_the_student_as_late_as_its_frame(depth_env):
         detections.append(env.detect_object(depth, torch.zeros_like(depth, dtype=torch.bool)))
         assert obs["proprio"].shape == (env.num_envs, env.obs_dims["proprio"])
         if len(detections) > 2:  # the latency is 2 steps, as for the frame
-            assert torch.allclose(obs["proprio"][:, -4:], detections[-3], atol=1e-5)
-            assert torch.equal(obs["proprio"][:, :-4], obs["policy"][:, :env.obs_fields["mode"][1]])
+            assert torch.allclose(obs["proprio"][:, -8:-4], detections[-3], atol=1e-5)
+            assert torch.equal(obs["proprio"][:, :-8], obs["policy"][:, :env.obs_fields["mode"][1]])
+
+
+def test_the_velocity_fitted_to_the_detections_is_the_thrown_objects(depth_env):
+    # proprio_object "detect_vel": in free flight, with every frame of the fit seeing the object, the velocity
+    # fitted through the last detections is the object's own at the frame's time; before the throw it is unknown
+    env = depth_env
+    env.reset()
+    frames, latency, dt = env.cfg.detect_vel_frames, 2, env.control_dt
+    true_vel, thrown, fit = [], [], []
+    for _ in range(90):
+        obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))
+        true_vel.append(env.obs_field(obs["critic"], "obj_vel"))
+        thrown.append(env.obs_field(obs["critic"], "thrown")[:, 0] > 0.5)
+        fit.append(obs["proprio"][:, -4:])
+    true_vel, thrown, fit = torch.stack(true_vel), torch.stack(thrown), torch.stack(fit)
+    gravity = env.gravity.unsqueeze(0)  # (1, N, 3): this env's own draw, per world
+    free = (true_vel[1:] - true_vel[:-1] - gravity * dt).norm(dim=-1) < 0.05  # no contact between steps s-1 and s
+    compared, errors = 0, []
+    for s in range(frames + latency + 1, len(fit)):
+        frame = s - latency  # the step whose render the observation at s carries
+        span = slice(frame - frames + 1, frame + 1)
+        for w in range(env.num_envs):
+            if not thrown[frame, w]:
+                assert fit[s, w].tolist() == [0.0, 0.0, 0.0, 0.0], "a velocity before the throw"
+            elif thrown[span, w].all() and free[frame - frames: frame, w].all() and fit[s, w, 3] == 1.0:
+                compared += 1
+                error, speed = float((fit[s, w, :3] - true_vel[frame, w]).norm()), float(true_vel[frame, w].norm())
+                errors.append(round(error, 3))
+                # m/s: noise-free depth, the visible surface shifts as the view does; a zero velocity fails
+                assert error < min(0.2, 0.5 * speed), (error, speed)
+    assert compared >= 5, f"only {compared} free-flight steps seen by all {frames} frames"
+    print("fitted velocity errors (m/s):", errors)

@@ -767,26 +767,30 @@ def test_the_student_trains_on_the_teachers_env_settings(depth_env_small):
 
 
 def test_a_student_with_the_objects_position_in_its_proprio_is_evaluated_with_it(depth_env_small, tmp_path):
-    """--proprio-object oracle (or detect): the student's env appends the object's 4 numbers to obs["proprio"]; the
-    checkpoint remembers it, so evaluate.py builds the same inputs, and an env without them is a clear error."""
+    """--proprio-object oracle_vel (or detect, detect_vel, oracle): the student's env appends the object's numbers to
+    obs["proprio"]; the checkpoint remembers it, so evaluate.py builds the same inputs, and an env without them is a
+    clear error."""
     from evaluate import CheckpointError, load_student
 
     payload = {"config": {"env": dataclasses.asdict(dataclasses.replace(depth_env_small.cfg, depth=False))},
                "env": depth_env_small.state_dict()}
     cfg = ts.StudentCfg(name="oracle", log_dir=str(tmp_path), device="cpu", num_envs=2, num_minibatches=1, horizon=4,
                         seq_len=2, depth_width=DEPTH[2], depth_height=DEPTH[1], max_minutes=None, max_updates=1,
-                        checkpoint_every=1, net=TINY_STUDENT, proprio_object="oracle")
+                        checkpoint_every=1, net=TINY_STUDENT, proprio_object="oracle_vel")
     env = ts.make_env(cfg, payload)
     base = depth_env_small.obs_dims["proprio"]
-    assert env.obs_dims["proprio"] == base + 4
+    assert env.obs_dims["proprio"] == base + 8
     obs = env.reset()
-    for _ in range(3):
+    for _ in range(12):  # into the throw (a refresh every 8 steps)
         obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))
+    thrown = env.obs_field(obs["policy"], "thrown")
+    assert thrown.any()
     assert torch.equal(obs["proprio"][:, base:base + 3], env.obs_field(obs["policy"], "obj_pos"))
-    assert torch.equal(obs["proprio"][:, -1:], env.obs_field(obs["policy"], "thrown"))
+    assert torch.equal(obs["proprio"][:, base + 4:base + 7], env.obs_field(obs["policy"], "obj_vel") * thrown)
+    assert torch.equal(obs["proprio"][:, base + 3:base + 4], thrown) and torch.equal(obs["proprio"][:, -1:], thrown)
     result = ts.train(cfg, env=env, teacher=tiny_teacher(env.obs_dims), teacher_payload=payload)
     policy = load_student(result["checkpoint"], "cpu")
-    assert policy.env_overrides()["proprio_object"] == "oracle"
+    assert policy.env_overrides()["proprio_object"] == "oracle_vel"
     policy.check_env(env)
     with pytest.raises(CheckpointError, match="proprio"):
         policy.check_env(depth_env_small)
