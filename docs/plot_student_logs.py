@@ -5,7 +5,7 @@ smoothed over a window of updates; the imitation loss is the action term alone (
 
 Run from the repository root (CPU, seconds):
     python docs/plot_student_logs.py --out docs/student_proprio_object.png \
-        none=docs/student_progress_s36_u423.csv detect=docs/student_progress.csv oracle=docs/student_progress_s41_oracle.csv
+        none=docs/student_progress_s36_u423.csv detect=docs/student_progress_s41_detect_u674.csv oracle=docs/student_progress_s41_oracle.csv
 """
 import argparse
 import csv
