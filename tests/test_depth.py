@@ -162,3 +162,19 @@ def test_the_velocity_fitted_to_the_detections_is_the_thrown_objects(depth_env):
                 assert error < min(0.2, 0.5 * speed), (error, speed)
     assert compared >= 5, f"only {compared} free-flight steps seen by all {frames} frames"
     print("fitted velocity errors (m/s):", errors)
+
+
+def test_a_world_sees_only_its_own_object(depth_env):
+    # the worlds share one space: each camera must render its own world alone, or a student at thousands of worlds
+    # would see (and detect) the other worlds' objects
+    env = depth_env
+    place_object(env, 0, (0.0, 0.0, 50.0))
+    place_object(env, 1, (0.0, 0.0, 50.0))
+    empty = env.render_depth().clone()
+    place_object(env, 0, (0.9, 0.25, 0.7))
+    depth = env.render_depth()
+    holes = torch.zeros_like(depth, dtype=torch.bool)
+    detected = env.detect_object(depth, holes)
+    assert (depth[0] - empty[0]).abs().max() > 0.1, "world 0 does not see its own object"
+    assert torch.equal(depth[1], empty[1]), "world 1 sees world 0's object"
+    assert detected[0, 3] == 1.0 and detected[1].tolist() == [0.0, 0.0, 0.0, 0.0]
