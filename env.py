@@ -609,8 +609,14 @@ class CatchEnv:
             all_worlds = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
             self.first_generation = all_worlds.clone()
             self._begin_wait(all_worlds)
+            # the history's slots hold the wait before the throw, as they do after every other episode: filled with
+            # the launch frame, a policy would see the object sitting still at its start for a latency's worth of
+            # steps (the position-only student caught 25% of its first episodes against 33% of later ones)
+            rng = self.gen.get_state()  # the wait's frames draw no randomness of their own: the tosses and noise
+            self._observe(fill_history=True)  # after a reset stay those of the runs before this wait was added
+            self.gen.set_state(rng)
             self._refresh(force=True)
-            obs = self._observe(fill_history=True)
+            obs = self._observe()  # the launch frame in its slot; what it returns is a latency old: the wait
         self._join()
         return obs
 

@@ -159,8 +159,9 @@ def test_the_velocity_fitted_to_the_detections_is_the_thrown_objects(depth_env):
                 error, speed = float((fit[s, w, :3] - true_vel[frame, w]).norm()), float(true_vel[frame, w].norm())
                 errors.append(round(error, 3))
                 # m/s: noise-free depth, the visible surface shifts as the view does; a zero velocity fails
-                assert error < min(0.2, 0.5 * speed), (error, speed)
+                assert error < min(0.5, 0.5 * speed), (error, speed)
     assert compared >= 5, f"only {compared} free-flight steps seen by all {frames} frames"
+    assert float(np.median(errors)) < 0.15, errors  # measured 0.08-0.09 m/s; without the gravity term ~0.7
     print("fitted velocity errors (m/s):", errors)
 
 
@@ -178,3 +179,22 @@ def test_a_world_sees_only_its_own_object(depth_env):
     assert (depth[0] - empty[0]).abs().max() > 0.1, "world 0 does not see its own object"
     assert torch.equal(depth[1], empty[1]), "world 1 sees world 0's object"
     assert detected[0, 3] == 1.0 and detected[1].tolist() == [0.0, 0.0, 0.0, 0.0]
+
+
+def test_the_first_throw_after_a_reset_is_seen_as_late_as_any_other(depth_env):
+    # after reset() the latency buffers hold the wait before the throw, as after every episode: the object appears
+    # (thrown, detected) `latency` steps after its launch, not as a still object at its start for those steps
+    env = depth_env
+    obs = env.reset()
+    assert not env.waiting.any(), "reset launches every world's first throw"
+    seen = [obs]
+    for _ in range(3):
+        obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))
+        seen.append(obs)
+    for k, o in enumerate(seen):  # the launch frame is step 0's; latency 2
+        thrown = env.obs_field(o["policy"], "thrown")[:, 0]
+        assert torch.equal(thrown, torch.full_like(thrown, float(k >= 2))), (k, thrown)
+        if k < 2:  # parked far above before its launch: not in view, so not detected (the teacher is shown the
+            # planned start with the thrown flag off, as in every wait)
+            assert (o["proprio"][:, -8:] == 0).all(), o["proprio"][:, -8:]
+    assert (seen[2]["proprio"][:, -5] == 1.0).all(), "the launch frame's object was not detected"
