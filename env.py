@@ -571,17 +571,14 @@ class CatchEnv:
         seen = (count > 0).float().unsqueeze(-1)
         return torch.cat([centroid * seen, seen], -1)
 
-    def track_object(self, detection: torch.Tensor, tracking: torch.Tensor, restart: bool = False) -> torch.Tensor:
+    def track_object(self, detection: torch.Tensor, tracking: torch.Tensor) -> torch.Tensor:
         """(N, 4): the object's velocity now (m/s, base frame) and, where it is known, the share of the frames that
-        saw the object (0 where not known), from the last
-        cfg.detect_vel_frames detections (`detection`, (N, 4) from detect_object, joins them): the weighted
-        least-squares fit of p(tau) = p0 + v tau + g tau^2 / 2 (nominal gravity, tau <= 0 the detections' ages),
-        weights 1 where seen. Where `tracking` (N, 1) is 0 (before the throw, or the episode's first step) the
-        world's detections are dropped, so a new throw never borrows the last episode's; the velocity is known once
-        two seen detections are in the window. restart: forget all worlds'."""
+        saw the object (0 where not known), from the last cfg.detect_vel_frames detections (`detection`, (N, 4) from
+        detect_object, joins them): the weighted least-squares fit of p(tau) = p0 + v tau + g tau^2 / 2 (nominal
+        gravity, tau <= 0 the detections' ages), weights 1 where seen. Where `tracking` (N, 1) is 0 (before the
+        throw, or the episode's first step, reset() included) the world's detections are dropped, so a new throw
+        never borrows the last episode's; the velocity is known once two seen detections are in the window."""
         window = self.detect_window
-        if restart:
-            window.zero_()
         window.mul_(tracking.unsqueeze(0))
         frames = window.shape[0]
         window[self.t % frames] = detection * tracking
@@ -1186,7 +1183,7 @@ class CatchEnv:
                 if cfg.proprio_object == "detect_vel":
                     # a world reset this step may be thrown already (a refresh in the same step): episode_step 0
                     tracking = thrown * (self.episode_step > 0).float().unsqueeze(-1)
-                    object_now = torch.cat([object_now, self.track_object(object_now, tracking, fill_history)], -1)
+                    object_now = torch.cat([object_now, self.track_object(object_now, tracking)], -1)
             if fill_history:
                 self.depth_hist[:] = depth.half()
             self.depth_hist[slot] = depth.half()
