@@ -232,7 +232,9 @@ class StudentCritic(nn.Module):
         self.keys = tuple(teacher.critic_keys)
         self.obs_normalizers = copy.deepcopy(nn.ModuleDict({k: m for k, m in teacher.obs_normalizers.items()
                                                             if k in self.keys}))
-        self.trunk = copy.deepcopy(teacher.critic).requires_grad_(True)  # the frozen teacher's copy: trainable again
+        # the frozen teacher's copy, trainable again; and in training mode (the teacher is in eval mode, and cuDNN's
+        # RNN backward refuses an eval-mode RNN: the first GPU run of the PPO term died at its first update)
+        self.trunk = copy.deepcopy(teacher.critic).requires_grad_(True).train()
         self.value_head = copy.deepcopy(teacher.value_head).requires_grad_(True)
         self.value_normalizer = copy.deepcopy(teacher.value_normalizer)  # None when the teacher had none
 
@@ -525,6 +527,10 @@ def update(student, optimizer, buf: dict, teacher_std, cfg: StudentCfg, gen: tor
     return dict(zip(names, all_reduce_mean_(stats / steps).tolist()))
 
 
+# a committed checkpoint (checkpoints/student.pt) is slimmed of the Adam moments (half of a PPO student's file, which
+# also holds its critic's): resuming it restarts both Adams at --lr and --critic-lr; weights, counters, RNGs continue
+SLIM_DROPS = ("optimizer", "critic_optimizer")
+RESUME_KEYS = ("format", "student", "update", "rng")
 COUNTERS = {"update": 0, "env_steps": 0, "wall_s": 0.0,
             "imitation_ema": None,  # running mean of loss/imitation (IMITATION_EMA_DECAY), for ppo_start_imitation
             "ppo_started_at": None}  # updates done when the PPO term joined; None: not (yet)
@@ -552,15 +558,27 @@ def restore_checkpoint(payload: dict, path: str, student: StudentPolicy, optimiz
     if payload["format"] != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path!r} is not a student checkpoint")
     load_state_checked(student, payload["student"], path, "student")
-    load_state_checked(optimizer, payload["optimizer"], path, "optimizer")
+    if "optimizer" in payload:  # absent from a slimmed checkpoint (SLIM_DROPS): Adam starts afresh
+        load_state_checked(optimizer, payload["optimizer"], path, "optimizer")
     if critic is not None and "critic" in payload:
         load_state_checked(critic, payload["critic"], path, "critic")
-        load_state_checked(critic_optimizer, payload["critic_optimizer"], path, "critic_optimizer")
+        if "critic_optimizer" in payload:
+            load_state_checked(critic_optimizer, payload["critic_optimizer"], path, "critic_optimizer")
     if "env" in payload:
         env.load_state_dict(payload["env"])
     if "shuffle" in payload.get("rng", {}):
         gen.set_state(payload["rng"]["shuffle"].cpu())
     return {k: payload.get(k, default) for k, default in COUNTERS.items()}
+
+
+def slim_checkpoint(src: str, dst: str) -> int:
+    """Copy a student checkpoint without its Adam moments (SLIM_DROPS), as checkpoints/student.pt is committed; a
+    resume from it continues the weights (the critic's too), counters and RNGs. Returns the bytes written."""
+    payload = load_checkpoint(src, "cpu", RESUME_KEYS)
+    if payload["format"] != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{src!r} is not a student checkpoint")
+    save_checkpoint(dst, {k: v for k, v in payload.items() if k not in SLIM_DROPS})
+    return os.path.getsize(dst)
 
 
 def export_onnx(student_path: str, teacher_path: str | None, out: str, device: str = "cpu") -> list[str]:
@@ -599,8 +617,13 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
         teacher, teacher_payload = load_teacher(cfg.teacher, cfg.device)
     cfg = fill_from_teacher(cfg, teacher_payload)
     env = env or make_env(cfg, teacher_payload, rank)
-    resume = load_checkpoint(cfg.resume, cfg.device, ("format", "student", "optimizer", "update", "rng")) \
-        if cfg.resume else None
+    resume = load_checkpoint(cfg.resume, cfg.device, RESUME_KEYS) if cfg.resume else None
+    slimmed = [k for k in SLIM_DROPS if resume is not None and k not in resume
+               and (k == "optimizer" or "critic" in resume)]  # (a DAgger checkpoint never had a critic's)
+    if slimmed and main_rank:
+        print(f"WARNING: {cfg.resume} holds no {' or '.join(slimmed)} state (a slimmed checkpoint): Adam restarts at "
+              f"--lr {cfg.lr:g}{f' (the critic at --critic-lr {cfg.critic_lr:g})' if len(slimmed) > 1 else ''}; "
+              "the weights, counters and curves continue", file=sys.stderr)
     run_dir = os.path.dirname(os.path.abspath(cfg.resume)) if resume else \
         broadcast_object(os.path.join(cfg.log_dir, cfg.name or time.strftime("student_%Y%m%d-%H%M%S")))
     if main_rank:

@@ -572,6 +572,9 @@ def test_once_started_the_ppo_term_is_in_the_students_gradient():
     cfg = small_cfg(num_envs=4, ppo_coef=0.5)  # one epoch, one minibatch: the ratio is exactly the stored one's
     teacher_std = torch.full((ACTIONS,), 0.5)
     critic = ts.StudentCritic(tiny_teacher({"policy": CRITIC_OBS, "critic": CRITIC_OBS}))
+    # the teacher is in eval mode; its critic's copy must train (cuDNN's RNN backward refuses an eval-mode RNN: the
+    # first GPU run of the PPO term died at its first update, which the CPU's RNN allows)
+    assert all(m.training for m in critic.trunk.modules())
     buf = synthetic_rollout(cfg, student_and_optimizer(cfg)[0], critic)
     out = {}
     for active in (False, True):
@@ -688,7 +691,7 @@ def test_update_after_a_ppo_checkpoint_equals_the_uninterrupted_update(depth_env
     assert not torch.allclose(saved["student"]["log_std"], student.log_std)
 
 
-def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path):
+def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path, capsys):
     env = depth_env_small
     teacher = tiny_teacher(env.obs_dims)
     payload = {"config": {"gamma": 0.98, "reward_scale": 0.02}}  # the teacher run's constants
@@ -718,6 +721,19 @@ def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path):
     for r in rows[1:]:
         assert all(math.isfinite(float(r[k])) for k in ("loss/ppo", "ppo/kl", "ppo/clip_frac", "loss/value",
                                                         "loss/imitation_ema", "policy/std"))
+    # the committed form: no Adam moments; it resumes with the weights, the critic's too, and counts on
+    slim_dir = tmp_path / "committed"
+    slim_dir.mkdir()
+    ts.slim_checkpoint(second["checkpoint"], str(slim_dir / "student.pt"))
+    slimmed = load_checkpoint(str(slim_dir / "student.pt"))
+    full = load_checkpoint(second["checkpoint"])
+    assert not set(ts.SLIM_DROPS) & set(slimmed) and slimmed["update"] == 3
+    assert all(torch.equal(slimmed["critic"][k], full["critic"][k]) for k in full["critic"])
+    capsys.readouterr()
+    third = ts.train(dataclasses.replace(resumed_cfg, device="cpu", resume=str(slim_dir / "student.pt"), max_updates=4),
+                     env=env, teacher=teacher, teacher_payload=payload)
+    assert third["update"] == 4 and "holds no optimizer or critic_optimizer state" in capsys.readouterr().err
+    assert {"optimizer", "critic_optimizer"} <= set(load_checkpoint(third["checkpoint"]))  # a run's own: whole again
 
 
 def test_a_student_resumed_with_a_newer_teacher_takes_the_teachers_curricula(depth_env_small, tmp_path, capsys,
