@@ -30,8 +30,9 @@
 #     JOB=/tmp/jobB COPY_TO=/tmp/repoB TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="... --other" setsid nohup bash ... &
 # and poll both: each run's files are under its COPY_TO (runs/student/), its log under its JOB.
 # The packages travel in parts (../shared/gpu/README.md), each call carrying the working tree too (64 MiB in all): the
-# tree is ~24 MiB since the forty-first session, so make the parts 37 MiB (`PART_MB=37 ../shared/gpu/make-bundle`,
-# or re-split the 45 MiB ones: `cat part.* > all && split -b 37M -d -a 1 all part.`; the SHA256 is unchanged).
+# tree is ~28 MiB since the forty-third session, so make the parts 29 MiB (`PART_MB=29 ../shared/gpu/make-bundle`,
+# or re-split bigger ones: `cat part.* > all && split -b 29M -d -a 1 all part.`; the SHA256 is unchanged), and carry
+# the kernel cache with the last, smallest part.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
@@ -53,8 +54,9 @@ ARM_AB_MIN=${ARM_AB_MIN:-0}  # >0: before the main teacher, two fresh teachers o
 #                               then palm-space arm actions (--env.arm-action), each evaluated; 0: skip
 STUDENT_MIN=${STUDENT_MIN:-0}  # 0: no student this session
 STUDENT_RESUME=${STUDENT_RESUME:-}  # a student to continue: a run folder (checkpoint.pt, progress.csv) or a checkpoint
-#                                    file, e.g. checkpoints/student.pt (committed, with its optimiser: nothing to carry;
-#                                    its log continues from docs/student_progress.csv); STUDENT_MIN is added to its time
+#                                    file, e.g. checkpoints/student.pt (committed, slimmed: both Adams restart, the
+#                                    weights, the PPO critic's too, continue; nothing to carry; its log continues from
+#                                    docs/student_progress.csv); STUDENT_MIN is added to its time
 STUDENT_WORLDS_GIVEN=${STUDENT_WORLDS:+1}  # a resumed student keeps its saved world count unless STUDENT_WORLDS is set
 STUDENT_WORLDS=${STUDENT_WORLDS:-2048}
 STUDENT_EXTRA=${STUDENT_EXTRA:-}  # more train_student.py flags, e.g. "--epochs 2 --num-minibatches 8" (a resume too)
@@ -272,6 +274,9 @@ if [ "$STUDENT_MIN" != 0 ]; then
             --depth-width "$STUDENT_PX" --depth-height "$STUDENT_PX" $STUDENT_EXTRA
     fi
     cp runs/student/checkpoint.pt "$JOB/student.pt" 2>/dev/null
+    # and its committed form, without the Adam moments (a PPO student's file is 16 MB with them, 5.5 MB without)
+    python3 -c "import train_student as ts; print(ts.slim_checkpoint('runs/student/checkpoint.pt', '$JOB/student_slim.pt'))" \
+        >> "$JOB/log.txt" 2>&1
     log "student evaluation: training objects"
     protocol_eval 240 --policy student --checkpoint runs/student/checkpoint.pt --out results/student_train
     cp results/student_train/results.md results/student_train.md 2>/dev/null

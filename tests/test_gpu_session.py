@@ -102,6 +102,9 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     teacher_env = load_checkpoint(os.path.join(ROOT, "checkpoints/teacher.pt"), "cpu", ("env",))["env"]
     student = load_checkpoint(str(job / "student.pt"), "cpu", ("update", "env"))
     assert student["update"] == first + 2
+    # its committed form beside it: the PPO critic kept (the committed student has one), no Adam moments
+    slim = load_checkpoint(str(job / "student_slim.pt"), "cpu", ("update", "critic"))
+    assert slim["update"] == first + 2 and not {"optimizer", "critic_optimizer"} & set(slim)
     # the student now throws at the newer teacher's stages, whatever it was distilled at before
     assert student["env"]["throw_stage"] == teacher_env["throw_stage"]
     assert student["env"]["objects_unlocked"] == teacher_env["objects_unlocked"]
