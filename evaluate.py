@@ -82,6 +82,10 @@ class EvalArgs:
     out: str | None = None  # output folder; None -> results/train or results/novel
     seed: int = 0  # seeds python, numpy, torch and CatchEnvCfg.seed before the env is built
     episodes_per_object: int = 50  # tosses counted per object: its first this many launched, each followed to its end
+    # each world's first this many episodes are played and not counted: 0, the protocol, counts the first throw after
+    # the reset too (at 512 worlds 512 of the 600), a state a training run sees once per world; 1 counts the
+    # episodes that follow another, as training's do (a diagnosis)
+    warmup_episodes: int = 0
     throw_stage: float = 1.0  # throw curriculum stage of the throws, 0-1: 1 = the paper's full ranges (the protocol);
     #                           lower: that stage's easier throws, what a run trains on there (a diagnosis)
     overhand_share: float | None = None  # share of overhand throws in the randomised evaluation; None -> the
@@ -383,9 +387,10 @@ class EpisodeTracker:
     no step needs a host sync; `sync()` (called every few steps) reads the record count and grows the buffers.
     """
 
-    def __init__(self, env, capacity: int = 1024, quota: int | None = None):
+    def __init__(self, env, capacity: int = 1024, quota: int | None = None, warmup: int = 0):
         self.env = env
         self.quota = quota
+        self.warmup = warmup  # each world's first this many episodes are played, not counted (nor in the quota)
         N, dev = env.num_envs, env.device
         self.N, self.dev = N, dev
         self.num_objects = len(env.object_names)
@@ -418,12 +423,13 @@ class EpisodeTracker:
         """Fresh tracking for worlds whose object was just thrown; they count while accepting (and within quota)."""
         s, env = self.state, self.env
         palm_pos = env.frames()[0]  # still the start pose: the throw has only just left
-        counted = self.accepting
+        eligible = self.world_launches >= self.warmup  # past its world's warm-up episodes
+        counted = eligible & self.accepting
         if self.quota is not None and self.accepting:
             obj = env.variant_object[env.variant].long()
-            thrown = torch.nn.functional.one_hot(obj, self.num_objects) * worlds.long().unsqueeze(-1)
+            thrown = torch.nn.functional.one_hot(obj, self.num_objects) * (worlds & eligible).long().unsqueeze(-1)
             rank = (self.launched_per_object + thrown.cumsum(0) - 1).gather(1, obj.unsqueeze(-1)).squeeze(-1)
-            counted = rank < self.quota
+            counted = eligible & (rank < self.quota)
             self.launched_per_object += thrown.sum(0)
         fresh = {"counted": counted, "speed": env.toss_vel.norm(dim=-1), "fc_first": math.nan,
                  "fc_max": 0.0, "min_dist": math.inf, "reach": (env.toss_target - palm_pos).norm(dim=-1),
@@ -565,17 +571,21 @@ class EpisodeTracker:
 @torch.no_grad()
 def run_episodes(policy, env, episodes_per_object: int | None = None, first_only: bool = False,
                  max_steps: int | None = None, viewer=None, progress: bool = True, check_every: int = 8,
-                 desc: str = "episodes") -> tuple[dict, dict]:
+                 desc: str = "episodes", warmup_episodes: int = 0) -> tuple[dict, dict]:
     """Reset env and step it under `policy` until the quota is met; returns (records, health).
 
     episodes_per_object: count the first this many tosses launched of every object (whatever their outcome).
     first_only: count only the episodes thrown at reset (each world's first outcome: the benchmark).
+    warmup_episodes: with episodes_per_object, each world's first this many episodes are played and not counted.
     Either way the loop runs on until every counted episode has ended (or max_steps, with a warning).
     """
     if (episodes_per_object is None) == (not first_only):
         raise ValueError("pass episodes_per_object or first_only=True")
     max_steps = max_steps or (env.max_episode_steps + 2 * env.cfg.refresh_every if first_only else 20000)
-    tracker = EpisodeTracker(env, capacity=max(1024, 4 * env.num_envs), quota=None if first_only else episodes_per_object)
+    if first_only and warmup_episodes:
+        raise ValueError("first_only counts the reset's throws: it has no warm-up")
+    tracker = EpisodeTracker(env, capacity=max(1024, 4 * env.num_envs), quota=None if first_only else episodes_per_object,
+                             warmup=warmup_episodes)
     obs = env.reset()
     tracker.start()
     if first_only:
@@ -785,6 +795,8 @@ def write_markdown(res: dict, path: str) -> None:
                 f" **Throws of curriculum stage {meta['throw_stage']:g}** (easier than the protocol's full ranges).")
              + ("" if meta.get("overhand_share", protocol_share) == protocol_share else
                 f" **Overhand share {meta['overhand_share']:g}** (the protocol's is {protocol_share:g}).")
+             + ("" if not meta.get("warmup_episodes") else
+                f" **Each world's first {meta['warmup_episodes']} episode(s) not counted** (the protocol counts them).")
              + ("" if not meta.get("action_noise") else
                 f" **Actions with Gaussian noise, sigma {meta['action_noise']:g}** (the protocol's are deterministic)."),
              "",
@@ -977,7 +989,7 @@ def write_report(res: dict, out_dir: str) -> list[str]:
 
 
 def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_steps: int = 20000, viewer=None,
-             progress: bool = True, meta: dict | None = None) -> dict:
+             progress: bool = True, meta: dict | None = None, warmup_episodes: int = 0) -> dict:
     """Randomised evaluation on env (plus the benchmark on bench_env, if given) -> the results dict.
 
     policy: callable policy(obs, env, starts) -> actions (N, A); starts[w] marks the first obs of an episode.
@@ -990,7 +1002,7 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
         print(f"note: throws of curriculum stage {env.throw_stage:g}, not the full ranges", file=sys.stderr)
     t0 = time.time()
     records, health = run_episodes(policy, env, episodes_per_object=episodes_per_object, max_steps=max_steps,
-                                   viewer=viewer, progress=progress)
+                                   viewer=viewer, progress=progress, warmup_episodes=warmup_episodes)
     res = summarise(records, env.object_names, env.cfg.object_scales, env.hold_steps)
     outcome = res["_outcome"]
     # saved in results.json too, so that every plot can be redrawn from it (make_plots(json.load(f), out_dir))
@@ -1012,7 +1024,7 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
     res["meta"] = {"split": env.cfg.split, "objects": list(env.object_names), "num_envs": env.num_envs,
                    "episodes_per_object": episodes_per_object, "env_steps": health["env_steps"],
                    "wall_s": time.time() - t0, "hold_steps": env.hold_steps, "throw_stage": env.throw_stage,
-                   "overhand_share": env.cfg.overhand_share, **(meta or {})}
+                   "overhand_share": env.cfg.overhand_share, "warmup_episodes": warmup_episodes, **(meta or {})}
     return res
 
 
@@ -1218,6 +1230,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.policy not in POLICY_LOADERS:
         print(f"error: --policy must be one of {sorted(POLICY_LOADERS)}, got {args.policy!r}", file=sys.stderr)
         return 2
+    if args.warmup_episodes < 0:
+        print(f"error: --warmup-episodes must be >= 0, got {args.warmup_episodes!r}", file=sys.stderr)
+        return 2
     if not args.action_noise >= 0.0:
         print(f"error: --action-noise must be >= 0 (a std, action units), got {args.action_noise!r}", file=sys.stderr)
         return 2
@@ -1281,10 +1296,11 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": shlex.join(["python", "evaluate.py"] + argv), "device": device,
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
-            "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise}
+            "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
+            "warmup_episodes": args.warmup_episodes}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,
-                       viewer=live, meta=meta)
+                       viewer=live, meta=meta, warmup_episodes=args.warmup_episodes)
     finally:
         if live is not None:
             live.close()

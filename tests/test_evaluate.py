@@ -247,6 +247,19 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
     assert written["per_object_outcomes"] == res["per_object_outcomes"]
 
 
+def test_a_warm_up_leaves_each_worlds_first_episode_out_of_the_count(env):
+    """--warmup-episodes 1: the episode thrown at the reset is played, not counted, and takes no object's quota;
+    the count is then of episodes that follow another in their world, as training's do."""
+    k = 2
+    res = ev.evaluate(open_hand(env), env, episodes_per_object=k, progress=False, warmup_episodes=1)
+    rec = res["_records"]
+    assert (rec["world_episode"] >= 1).all()
+    assert res["per_world_episode"]["first"]["episodes"] == 0 and res["meta"]["warmup_episodes"] == 1
+    assert [e["episodes"] for e in res["per_object"].values()] == [k] * len(env.object_names)
+    with pytest.raises(ValueError, match="no warm-up"):
+        ev.run_episodes(open_hand(env), env, first_only=True, warmup_episodes=1)
+
+
 def test_wilson_interval():
     lo, hi = ev.wilson(5, 10)
     assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
