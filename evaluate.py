@@ -1296,8 +1296,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": shlex.join(["python", "evaluate.py"] + argv), "device": device,
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
-            "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
-            "warmup_episodes": args.warmup_episodes}
+            "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,
                        viewer=live, meta=meta, warmup_episodes=args.warmup_episodes)

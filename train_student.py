@@ -618,12 +618,13 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     cfg = fill_from_teacher(cfg, teacher_payload)
     env = env or make_env(cfg, teacher_payload, rank)
     resume = load_checkpoint(cfg.resume, cfg.device, RESUME_KEYS) if cfg.resume else None
-    slimmed = [k for k in SLIM_DROPS if resume is not None and k not in resume
-               and (k == "optimizer" or "critic" in resume)]  # (a DAgger checkpoint never had a critic's)
+    restarts = {"optimizer": f"the student's Adam restarts at --lr {cfg.lr:g}",
+                "critic_optimizer": f"the critic's at --critic-lr {cfg.critic_lr:g}"}
+    slimmed = [] if resume is None else [k for k in SLIM_DROPS if k not in resume
+                                         and (k == "optimizer" or "critic" in resume)]  # (DAgger ones had no critic)
     if slimmed and main_rank:
-        print(f"WARNING: {cfg.resume} holds no {' or '.join(slimmed)} state (a slimmed checkpoint): Adam restarts at "
-              f"--lr {cfg.lr:g}{f' (the critic at --critic-lr {cfg.critic_lr:g})' if len(slimmed) > 1 else ''}; "
-              "the weights, counters and curves continue", file=sys.stderr)
+        print(f"WARNING: {cfg.resume} holds no {' or '.join(slimmed)} state (a slimmed checkpoint): "
+              f"{'; '.join(restarts[k] for k in slimmed)}; the weights, counters and curves continue", file=sys.stderr)
     run_dir = os.path.dirname(os.path.abspath(cfg.resume)) if resume else \
         broadcast_object(os.path.join(cfg.log_dir, cfg.name or time.strftime("student_%Y%m%d-%H%M%S")))
     if main_rank:
