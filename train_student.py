@@ -268,6 +268,15 @@ def teacher_drive_prob(cfg: StudentCfg, counters: dict) -> float:
     return cfg.teacher_drive_prob * max(0.0, 1.0 - counters["update"] / cfg.teacher_drive_updates)
 
 
+def student_lr(cfg: StudentCfg, counters: dict) -> float:
+    """The student's Adam lr for the next update: a linear warm-up from lr/100 over lr_warmup_updates, counted from
+    where its Adam started afresh, the run's start or a resume from a slimmed checkpoint (SLIM_DROPS). A fresh Adam's
+    first steps move every weight by about the lr whatever its gradient's noise (the forty-third session resumed the
+    update-602 student at full lr: its imitation loss went from 2.16 to 2.96 at the first update, 2.3 by the fourth)."""
+    warmed = counters["update"] - counters["lr_warmup_from"]
+    return cfg.lr * min(1.0, 0.01 + warmed / max(1, cfg.lr_warmup_updates))
+
+
 def ppo_should_start(cfg: StudentCfg, counters: dict) -> bool:
     """Whether the next update adds the PPO term: after ppo_start_update updates and, if ppo_start_imitation is
     set, once the imitation loss's running mean has come down to it. Latched: once on (counters["ppo_started_at"]
@@ -533,7 +542,8 @@ SLIM_DROPS = ("optimizer", "critic_optimizer")
 RESUME_KEYS = ("format", "student", "update", "rng")
 COUNTERS = {"update": 0, "env_steps": 0, "wall_s": 0.0,
             "imitation_ema": None,  # running mean of loss/imitation (IMITATION_EMA_DECAY), for ppo_start_imitation
-            "ppo_started_at": None}  # updates done when the PPO term joined; None: not (yet)
+            "ppo_started_at": None,  # updates done when the PPO term joined; None: not (yet)
+            "lr_warmup_from": 0}  # updates done when the student's Adam last started afresh (student_lr)
 
 
 def make_checkpoint(cfg: StudentCfg, student: StudentPolicy, optimizer, env, gen: torch.Generator, counters: dict,
@@ -618,7 +628,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     cfg = fill_from_teacher(cfg, teacher_payload)
     env = env or make_env(cfg, teacher_payload, rank)
     resume = load_checkpoint(cfg.resume, cfg.device, RESUME_KEYS) if cfg.resume else None
-    restarts = {"optimizer": f"the student's Adam restarts at --lr {cfg.lr:g}",
+    restarts = {"optimizer": f"the student's Adam restarts, warming up to --lr {cfg.lr:g} over "
+                             f"{cfg.lr_warmup_updates} updates",
                 "critic_optimizer": f"the critic's at --critic-lr {cfg.critic_lr:g}"}
     slimmed = [] if resume is None else [k for k in SLIM_DROPS if k not in resume
                                          and (k == "optimizer" or "critic" in resume)]  # (DAgger ones had no critic)
@@ -643,6 +654,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     counters = dict(COUNTERS)
     if resume:
         counters = restore_checkpoint(resume, cfg.resume, student, optimizer, env, gen, critic, critic_optimizer)
+        if "optimizer" in slimmed:  # a fresh Adam: warm up again (the critic's starts at critic_lr, as in a fresh run)
+            counters["lr_warmup_from"] = counters["update"]
         if "env" in teacher_payload:
             freeze_curricula_at_teacher(env, teacher_payload["env"], main_rank)
         if rank > 0:  # the checkpoint holds rank 0's env RNG: the others draw tosses of their own
@@ -686,8 +699,8 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
         while broadcast_object((cfg.max_updates is None or counters["update"] < cfg.max_updates) and
                                wall_before + time.time() - start < budget):
             t0 = time.time()
-            for g in optimizer.param_groups:  # linear warm-up
-                g["lr"] = cfg.lr * min(1.0, 0.01 + counters["update"] / max(1, cfg.lr_warmup_updates))
+            for g in optimizer.param_groups:
+                g["lr"] = student_lr(cfg, counters)
             ppo_active = ppo_should_start(cfg, counters)  # the same on every rank: counters come from reduced stats
             if ppo_active and counters["ppo_started_at"] is None:
                 counters["ppo_started_at"] = counters["update"]

@@ -668,7 +668,8 @@ def test_update_after_a_ppo_checkpoint_equals_the_uninterrupted_update(depth_env
     cursor, _ = ts.collect(env, student, teacher, buf, cursor, cfg, critic)
     ts.update(student, optimizer, buf, teacher_std, cfg, gen, critic, critic_opt, ppo_active=True)
     student.proprio_normalizer.update(buf["proprio"])
-    counters = {"update": 1, "env_steps": cfg.horizon * N, "wall_s": 1.0, "imitation_ema": 0.25, "ppo_started_at": 0}
+    counters = {"update": 1, "env_steps": cfg.horizon * N, "wall_s": 1.0, "imitation_ema": 0.25, "ppo_started_at": 0,
+                "lr_warmup_from": 0}
     path = tmp_path / "ckpt.pt"
     save_checkpoint(path, ts.make_checkpoint(cfg, student, optimizer, env, gen, counters, critic, critic_opt))
 
@@ -733,6 +734,10 @@ def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path, 
     third = ts.train(dataclasses.replace(resumed_cfg, device="cpu", resume=str(slim_dir / "student.pt"), max_updates=4),
                      env=env, teacher=teacher, teacher_payload=payload)
     assert third["update"] == 4 and "holds no optimizer or critic_optimizer state" in capsys.readouterr().err
+    # a fresh Adam warms up again from the resume: the first update after it at lr/100, not at the run's lr
+    with open(os.path.join(slim_dir, "progress.csv"), newline="") as f:
+        assert float(list(csv.DictReader(f))[-1]["lr"]) == pytest.approx(0.01 * cfg.lr)
+    assert load_checkpoint(third["checkpoint"])["lr_warmup_from"] == 3
     assert {"optimizer", "critic_optimizer"} <= set(load_checkpoint(third["checkpoint"]))  # a run's own: whole again
 
 
