@@ -1,0 +1,39 @@
+"""docs/pool_seeds.py: several toss sets of one policy pooled into one rate, as the README's status compares them."""
+import json
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs"))
+import pool_seeds  # noqa: E402
+
+
+def report(tmp_path, name: str, seed: int, under: tuple[int, int], over: tuple[int, int]) -> str:
+    k, n = under[0] + over[0], under[1] + over[1]
+    folder = tmp_path / name
+    folder.mkdir()
+    (folder / "results.json").write_text(json.dumps({
+        "success_rate": k / n, "successes": k, "episodes": n,
+        "per_mode": {"underhand": {"successes": under[0], "episodes": under[1]},
+                     "overhand": {"successes": over[0], "episodes": over[1]}},
+        "per_world_episode": {"first": {"successes": k, "episodes": n}},
+        "meta": {"seed": seed, "checkpoint": "c.pt", "device_name": "cpu"}}))
+    return str(folder)
+
+
+def test_pooling_counts_throws_not_seeds_and_refuses_a_toss_set_twice(tmp_path, capsys):
+    a = report(tmp_path, "s0", 0, (30, 60), (10, 40))  # 40 of 100
+    b = report(tmp_path, "s1", 1, (150, 200), (50, 200))  # 200 of 400
+    table = pool_seeds.main(["--policy", "p", a, b, "--out", str(tmp_path / "t.json")])
+    row = table["p"]
+    assert row["pooled"] == pytest.approx(240 / 500)  # not the mean of the two rates (0.45)
+    assert row["ci95"][0] < 0.48 < row["ci95"][1]
+    assert row["per_mode"]["underhand"]["rate"] == pytest.approx(180 / 260)
+    assert row["per_seed"] == {"0": 0.4, "1": 0.5}
+    assert json.loads((tmp_path / "t.json").read_text())["p"]["successes"] == 240
+    assert "48.0%" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="given twice"):
+        pool_seeds.main(["--policy", "p", a, a])
+    with pytest.raises(SystemExit, match="no evaluate.py report"):
+        pool_seeds.main(["--policy", "p", str(tmp_path / "missing")])
