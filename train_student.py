@@ -270,9 +270,10 @@ def teacher_drive_prob(cfg: StudentCfg, counters: dict) -> float:
 
 def student_lr(cfg: StudentCfg, counters: dict) -> float:
     """The student's Adam lr for the next update: a linear warm-up from lr/100 over lr_warmup_updates, counted from
-    where its Adam started afresh, the run's start or a resume from a slimmed checkpoint (SLIM_DROPS). A fresh Adam's
-    first steps move every weight by about the lr whatever its gradient's noise (the forty-third session resumed the
-    update-602 student at full lr: its imitation loss went from 2.16 to 2.96 at the first update, 2.3 by the fourth)."""
+    where its Adam started afresh, the run's start or a resume from a slimmed checkpoint (SLIM_DROPS): a fresh Adam's
+    first steps move every weight by about the lr whatever its gradient's noise. (The imitation loss still jumps at a
+    resume's first updates, 2.08 to 3.0 at lr/100 in the forty-fourth session: those rollouts begin at the env's
+    reset, and the jump is theirs, not the optimiser's.)"""
     warmed = counters["update"] - counters["lr_warmup_from"]
     return cfg.lr * min(1.0, 0.01 + warmed / max(1, cfg.lr_warmup_updates))
 

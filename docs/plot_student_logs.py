@@ -6,6 +6,8 @@ smoothed over a window of updates; the imitation loss is the action term alone (
 Run from the repository root (CPU, seconds):
     python docs/plot_student_logs.py --out docs/student_proprio_object.png \
         none=docs/student_progress_s36_u423.csv detect=docs/student_progress_s41_detect_u674.csv oracle=docs/student_progress_s41_oracle.csv
+    python docs/plot_student_logs.py --out docs/student_ppo_lr.png --from-update 1000 \
+        "lr 3e-4 (committed)=docs/student_progress.csv" "lr 1e-3=docs/student_progress_s44_lr1e-3.csv"
 """
 import argparse
 import csv
@@ -42,6 +44,7 @@ def main(argv=None) -> None:
     p.add_argument("runs", nargs="+", metavar="LABEL=CSV", help="a label and a train_student.py progress.csv")
     p.add_argument("--out", required=True, help="the PNG to write")
     p.add_argument("--window", type=int, default=25, help="updates the success rate is averaged over")
+    p.add_argument("--from-update", type=int, default=0, help="plot only the updates after this one (a resume's part)")
     args = p.parse_args(argv)
     runs = []
     for spec in args.runs:
@@ -50,7 +53,11 @@ def main(argv=None) -> None:
             p.error(f"{spec!r}: give LABEL=CSV")
         if not os.path.isfile(path):
             p.error(f"no such log: {path}")
-        runs.append((label, read_log(path)))
+        log = read_log(path)
+        keep = [i for i, u in enumerate(log["update"]) if u > args.from_update]
+        if not keep:
+            p.error(f"{path}: no update after {args.from_update}")
+        runs.append((label, {k: [v[i] for i in keep] for k, v in log.items()}))
     if args.window < 1:
         p.error("--window must be >= 1")
 
