@@ -89,6 +89,10 @@ NOVEL_EVAL=${NOVEL_EVAL:-1}  # 0: skip the teacher's evaluation on the novel obj
 PRE_EVAL=${PRE_EVAL:-0}  # 1: first of all, the committed checkpoints/teacher.pt on the protocol (results/teacher_pre):
 #                           its GPU number then survives a machine taken back later (the tenth session's was, mid-evaluation)
 STUDENT_EVAL=${STUDENT_EVAL:-}  # a student checkpoint to evaluate after the teacher (e.g. checkpoints/student.pt)
+# more toss sets for the trained student, e.g. "1 2 3" (not 0: the default evaluation's): evaluated at once after it,
+# without the 25 benchmark tosses, into results/student_train_seed<S>, then pooled with seed 0's by docs/pool_seeds.py
+# (results/student_train_pooled.json): one toss set of 600 moves a rate by several points. Empty: seed 0 alone
+STUDENT_EVAL_SEEDS=${STUDENT_EVAL_SEEDS:-}
 mkdir -p "$JOB"
 export PYTHONUNBUFFERED=1
 ORIG=$PWD
@@ -280,6 +284,24 @@ if [ "$STUDENT_MIN" != 0 ]; then
     log "student evaluation: training objects"
     protocol_eval 240 --policy student --checkpoint runs/student/checkpoint.pt --out results/student_train
     cp results/student_train/results.md results/student_train.md 2>/dev/null
+    if [ -n "$STUDENT_EVAL_SEEDS" ]; then  # all at once (eight 512-world ones took 62 s on an H100), each its own log
+        log "student evaluation: toss sets $STUDENT_EVAL_SEEDS at once, pooled with seed 0's"
+        pids=""
+        for s in $STUDENT_EVAL_SEEDS; do
+            # shellcheck disable=SC2086  # EVAL_EXTRA: several flags, split on spaces
+            timeout 300 python3 evaluate.py --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" --seed "$s" \
+                --bench-tosses none --policy student --checkpoint runs/student/checkpoint.pt \
+                --out "results/student_train_seed$s" $EVAL_EXTRA > "$JOB/student_eval_seed$s.txt" 2>&1 &
+            pids="$pids $!"
+        done
+        # shellcheck disable=SC2086  # pids: one per seed
+        wait $pids
+        for s in $STUDENT_EVAL_SEEDS; do { grep -h "Success:" "results/student_train_seed$s/results.md" \
+            || tail -n 5 "$JOB/student_eval_seed$s.txt"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
+        # shellcheck disable=SC2046  # one report folder per seed
+        run python3 docs/pool_seeds.py --out results/student_train_pooled.json --policy student results/student_train \
+            $(for s in $STUDENT_EVAL_SEEDS; do echo "results/student_train_seed$s"; done)
+    fi
 fi
 
 # the kernel cache, for the next session (WARP_CACHE_TAR): the first process of this one spent ~4 min compiling.

@@ -76,7 +76,7 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
 def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     """The student-only session (TEACHER_MIN=0, STUDENT_RESUME): the perception probe (both encoders, the blind
     control, the per-frame nets), then the committed student (one saved with an older teacher would too) continues
-    its counters and log under the committed teacher's curricula, and is evaluated."""
+    its counters and log under the committed teacher's curricula, and is evaluated on two toss sets, pooled."""
     from models import load_checkpoint
 
     committed = os.path.join(ROOT, "checkpoints/student.pt")
@@ -84,7 +84,8 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     committed_bytes = open(committed, "rb").read()
     student_flags = f"--device cpu --num-envs 4 --num-minibatches 1 --max-updates {first + 2}"
     job, copy, log = run_session(tmp_path, TEACHER_MIN="0", STUDENT_MIN="5", STUDENT_RESUME="checkpoints/student.pt",
-                                 STUDENT_EXTRA=student_flags, PROBE_MIN="0.05", PROBE_WORLDS="8", PROBE_STEPS="40")
+                                 STUDENT_EXTRA=student_flags, PROBE_MIN="0.05", PROBE_WORLDS="8", PROBE_STEPS="40",
+                                 STUDENT_EVAL_SEEDS="1")
     assert "teacher training" not in log  # TEACHER_MIN=0: no teacher this session
     # the perception probe ran first, in one process over one recording, each PROBE_ENCODERS entry in turn
     assert log.index("perception probe: conv blind frame frame_keypoints spatial_softmax") < \
@@ -110,6 +111,12 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     assert student["env"]["objects_unlocked"] == teacher_env["objects_unlocked"]
     assert "Success:" in (copy / "results/student_train/results.md").read_text()
     assert len(json.load(open(copy / "results/student_train/results.json"))["benchmark"]["tosses"]) == 25
+    # a second toss set (STUDENT_EVAL_SEEDS), pooled with the first: 12 throws each at this size
+    second_set = json.load(open(copy / "results/student_train_seed1/results.json"))
+    assert second_set["meta"]["seed"] == 1 and "benchmark" not in second_set
+    pooled = json.load(open(copy / "results/student_train_pooled.json"))["student"]
+    assert set(pooled["per_seed"]) == {"0", "1"} and pooled["episodes"] == 24
+    assert "seed 1: **Success:" in log
     assert open(committed, "rb").read() == committed_bytes
 
 
