@@ -7,8 +7,8 @@ One toss set of 600 throws moves a catch rate by several points, so policies are
 
 Each --policy NAME is followed by its report folders (or results.json files). Prints a table (per seed, pooled,
 underhand and overhand, first episode after reset and later) and, with --out, writes it as JSON. Every report
-pooled under one name must come from the same policy; seeds are read from each report's meta, and a seed given twice
-under one name is an error (the same tosses counted twice).
+pooled under one name must come from the same policy; each report's toss set (its seed, world count, throws per
+object and device kind, from its meta) may appear once under one name: twice would count the same throws twice.
 """
 import argparse
 import json
@@ -27,10 +27,22 @@ def read_report(path: str) -> dict:
         return json.load(f)
 
 
+def toss_set(report: dict) -> tuple:
+    """What decides a report's throws: its seed, world count, throws per object and device kind (the CPU's seed 0
+    is not the GPU's)."""
+    meta = report["meta"]
+    return (meta.get("seed"), meta.get("num_envs"), meta.get("episodes_per_object"),
+            str(meta.get("device", "")).split(":")[0])
+
+
 def pool(reports: list[dict]) -> dict:
-    seeds = [r["meta"].get("seed") for r in reports]
+    sets = [toss_set(r) for r in reports]
+    if len(set(sets)) != len(sets):
+        raise SystemExit(f"a toss set given twice ({sets}): pooling it would count the same throws twice")
+    # the seed names a set where it alone tells them apart; else "seed (device, worlds)"
+    seeds = [str(t[0]) for t in sets]
     if len(set(seeds)) != len(seeds):
-        raise SystemExit(f"a toss set given twice (seeds {seeds}): pooling it would count the same throws twice")
+        seeds = [f"{seed} ({device}, {worlds} worlds)" for seed, worlds, _, device in sets]
     k = sum(r["successes"] for r in reports)
     n = sum(r["episodes"] for r in reports)
 
@@ -43,7 +55,7 @@ def pool(reports: list[dict]) -> dict:
             out[name] = {"successes": ks, "episodes": ns, "rate": ks / ns if ns else None}
         return out
 
-    return {"per_seed": {str(s): r["success_rate"] for s, r in sorted(zip(seeds, reports), key=lambda x: str(x[0]))},
+    return {"per_seed": {s: r["success_rate"] for s, r in sorted(zip(seeds, reports), key=lambda x: x[0])},
             "pooled": k / n, "ci95": list(wilson(k, n)), "successes": k, "episodes": n,
             "per_mode": pooled_split("per_mode"), "per_world_episode": pooled_split("per_world_episode"),
             "checkpoints": sorted({str(r["meta"].get("checkpoint")) for r in reports}),

@@ -9,7 +9,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 import pool_seeds  # noqa: E402
 
 
-def report(tmp_path, name: str, seed: int, under: tuple[int, int], over: tuple[int, int]) -> str:
+def report(tmp_path, name: str, seed: int, under: tuple[int, int], over: tuple[int, int], device: str = "cuda:0",
+           worlds: int = 512) -> str:
     k, n = under[0] + over[0], under[1] + over[1]
     folder = tmp_path / name
     folder.mkdir()
@@ -18,7 +19,8 @@ def report(tmp_path, name: str, seed: int, under: tuple[int, int], over: tuple[i
         "per_mode": {"underhand": {"successes": under[0], "episodes": under[1]},
                      "overhand": {"successes": over[0], "episodes": over[1]}},
         "per_world_episode": {"first": {"successes": k, "episodes": n}},
-        "meta": {"seed": seed, "checkpoint": "c.pt", "device_name": "cpu"}}))
+        "meta": {"seed": seed, "checkpoint": "c.pt", "device": device, "num_envs": worlds, "episodes_per_object": 50,
+                 "device_name": device}}))
     return str(folder)
 
 
@@ -35,5 +37,9 @@ def test_pooling_counts_throws_not_seeds_and_refuses_a_toss_set_twice(tmp_path, 
     assert "48.0%" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="given twice"):
         pool_seeds.main(["--policy", "p", a, a])
+    # the CPU's seed 0 is another toss set than the GPU's: both may be pooled, and are named apart
+    c = report(tmp_path, "cpu0", 0, (10, 20), (10, 20), device="cpu", worlds=64)
+    both = pool_seeds.main(["--policy", "p", a, c])["p"]
+    assert both["episodes"] == 140 and set(both["per_seed"]) == {"0 (cuda, 512 worlds)", "0 (cpu, 64 worlds)"}
     with pytest.raises(SystemExit, match="no evaluate.py report"):
         pool_seeds.main(["--policy", "p", str(tmp_path / "missing")])
