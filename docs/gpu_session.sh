@@ -284,20 +284,18 @@ if [ "$STUDENT_MIN" != 0 ]; then
     log "student evaluation: training objects"
     protocol_eval 240 --policy student --checkpoint runs/student/checkpoint.pt --out results/student_train
     cp results/student_train/results.md results/student_train.md 2>/dev/null
-    if [ -n "$STUDENT_EVAL_SEEDS" ]; then  # all at once (eight 512-world ones took 62 s on an H100), each its own log
+    if [ -n "$STUDENT_EVAL_SEEDS" ]; then  # all at once (eight 512-world ones took 62 s on an H100)
         log "student evaluation: toss sets $STUDENT_EVAL_SEEDS at once, pooled with seed 0's"
         pids=""
         for s in $STUDENT_EVAL_SEEDS; do
-            # shellcheck disable=SC2086  # EVAL_EXTRA: several flags, split on spaces
-            timeout 300 python3 evaluate.py --num-envs "$EVAL_ENVS" --episodes-per-object "$EVAL_EPISODES" --seed "$s" \
-                --bench-tosses none --policy student --checkpoint runs/student/checkpoint.pt \
-                --out "results/student_train_seed$s" $EVAL_EXTRA > "$JOB/student_eval_seed$s.txt" 2>&1 &
+            protocol_eval 300 --seed "$s" --bench-tosses none --policy student --checkpoint runs/student/checkpoint.pt \
+                --out "results/student_train_seed$s" &
             pids="$pids $!"
         done
         # shellcheck disable=SC2086  # pids: one per seed
         wait $pids
         for s in $STUDENT_EVAL_SEEDS; do { grep -h "Success:" "results/student_train_seed$s/results.md" \
-            || tail -n 5 "$JOB/student_eval_seed$s.txt"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
+            || echo "no report"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
         # shellcheck disable=SC2046  # one report folder per seed
         run python3 docs/pool_seeds.py --out results/student_train_pooled.json --policy student results/student_train \
             $(for s in $STUDENT_EVAL_SEEDS; do echo "results/student_train_seed$s"; done)

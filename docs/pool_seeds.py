@@ -16,7 +16,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from evaluate import wilson  # noqa: E402
+from evaluate import rate_entry  # noqa: E402
 
 
 def read_report(path: str) -> dict:
@@ -43,20 +43,16 @@ def pool(reports: list[dict]) -> dict:
     seeds = [str(t[0]) for t in sets]
     if len(set(seeds)) != len(seeds):
         seeds = [f"{seed} ({device}, {worlds} worlds)" for seed, worlds, _, device in sets]
-    k = sum(r["successes"] for r in reports)
-    n = sum(r["episodes"] for r in reports)
+    total = rate_entry(sum(r["successes"] for r in reports), sum(r["episodes"] for r in reports))
 
     def pooled_split(key: str) -> dict:
         names = sorted({name for r in reports for name in r[key]})
-        out = {}
-        for name in names:
-            ks = sum(r[key][name]["successes"] for r in reports if name in r[key])
-            ns = sum(r[key][name]["episodes"] for r in reports if name in r[key])
-            out[name] = {"successes": ks, "episodes": ns, "rate": ks / ns if ns else None}
-        return out
+        return {name: rate_entry(sum(r[key][name]["successes"] for r in reports if name in r[key]),
+                                 sum(r[key][name]["episodes"] for r in reports if name in r[key])) for name in names}
 
     return {"per_seed": {s: r["success_rate"] for s, r in sorted(zip(seeds, reports), key=lambda x: x[0])},
-            "pooled": k / n, "ci95": list(wilson(k, n)), "successes": k, "episodes": n,
+            "pooled": total["rate"], "ci95": total["ci95"], "successes": total["successes"],
+            "episodes": total["episodes"],
             "per_mode": pooled_split("per_mode"), "per_world_episode": pooled_split("per_world_episode"),
             "checkpoints": sorted({str(r["meta"].get("checkpoint")) for r in reports}),
             "devices": sorted({str(r["meta"].get("device_name")) for r in reports})}
