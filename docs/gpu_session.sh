@@ -93,6 +93,10 @@ STUDENT_EVAL=${STUDENT_EVAL:-}  # a student checkpoint to evaluate after the tea
 # without the 25 benchmark tosses, into results/student_train_seed<S>, then pooled with seed 0's by docs/pool_seeds.py
 # (results/student_train_pooled.json): one toss set of 600 moves a rate by several points. Empty: seed 0 alone
 STUDENT_EVAL_SEEDS=${STUDENT_EVAL_SEEDS:-}
+# the teacher's reports on those toss sets (a glob, from the repository root), e.g.
+# "results/s45_seeds_h200/teacher_u1448_seed*" (the committed teacher on GPU seeds 0-15, H200): the pooled JSON then
+# holds the student's rate as a fraction of the teacher's on the sets both hold ("ratio student / teacher")
+STUDENT_RATIO_TO=${STUDENT_RATIO_TO:-}
 mkdir -p "$JOB"
 export PYTHONUNBUFFERED=1
 ORIG=$PWD
@@ -297,8 +301,12 @@ if [ "$STUDENT_MIN" != 0 ]; then
         for s in $STUDENT_EVAL_SEEDS; do { grep -h "Success:" "results/student_train_seed$s/results.md" \
             || echo "no report"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
         # shellcheck disable=SC2046  # one report folder per seed
+        ratio_args=""
+        # shellcheck disable=SC2086  # a glob, expanded here
+        [ -n "$STUDENT_RATIO_TO" ] && ratio_args="--policy teacher $(ls -d $STUDENT_RATIO_TO) --ratio student teacher"
+        # shellcheck disable=SC2046,SC2086  # one report folder per seed; ratio_args: words
         run python3 docs/pool_seeds.py --out results/student_train_pooled.json --policy student results/student_train \
-            $(for s in $STUDENT_EVAL_SEEDS; do echo "results/student_train_seed$s"; done)
+            $(for s in $STUDENT_EVAL_SEEDS; do echo "results/student_train_seed$s"; done) $ratio_args
     fi
 fi
 

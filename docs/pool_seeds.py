@@ -6,7 +6,9 @@ One toss set of 600 throws moves a catch rate by several points, so policies are
         --policy teacher results/s43_seeds_h100/teacher_u1448_seed{1,2,3} results/teacher_s43_u1448_h100 --out summary.json
 
 Each --policy NAME is followed by its report folders (or results.json files). Prints a table (per seed, pooled,
-underhand and overhand, first episode after reset and later) and, with --out, writes it as JSON. Every report
+underhand and overhand, first episode after reset and later) and, with --out, writes it as JSON. `--ratio STUDENT
+TEACHER` adds one policy's rate as a fraction of another's on the toss sets both were scored on (the student issue's
+measure): the pooled ratio, and the mean of the per-set ratios with a Student-t 95% interval over the sets. Every report
 pooled under one name must come from the same policy; each report's toss set (its seed, world count, throws per
 object and device kind, from its meta) may appear once under one name: twice would count the same throws twice.
 """
@@ -50,7 +52,11 @@ def pool(reports: list[dict]) -> dict:
         return {name: rate_entry(sum(r[key][name]["successes"] for r in reports if name in r[key]),
                                  sum(r[key][name]["episodes"] for r in reports if name in r[key])) for name in names}
 
-    return {"per_seed": {s: r["success_rate"] for s, r in sorted(zip(seeds, reports), key=lambda x: x[0])},
+    def seed_order(name: str) -> tuple:  # 2 before 10
+        head = name.split(" ")[0]
+        return (0, int(head), name) if head.isdigit() else (1, 0, name)
+
+    return {"per_seed": {s: r["success_rate"] for s, r in sorted(zip(seeds, reports), key=lambda x: seed_order(x[0]))},
             "pooled": total["rate"], "ci95": total["ci95"], "successes": total["successes"],
             "episodes": total["episodes"],
             "per_mode": pooled_split("per_mode"), "per_world_episode": pooled_split("per_world_episode"),
@@ -58,29 +64,67 @@ def pool(reports: list[dict]) -> dict:
             "devices": sorted({str(r["meta"].get("device_name")) for r in reports})}
 
 
+# Student's t, two-sided 95%, by degrees of freedom; a df between two entries takes the smaller one's (wider) value
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
+        11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093, 20: 2.086,
+        25: 2.060, 30: 2.042, 40: 2.021, 60: 2.000, 120: 1.980}
+
+
+def ratio(num: list[dict], den: list[dict]) -> dict:
+    """`num`'s rate over `den`'s on the toss sets both hold, paired set by set."""
+    num_sets, den_sets = {toss_set(r): r for r in num}, {toss_set(r): r for r in den}
+    shared = [t for t in num_sets if t in den_sets]
+    if not shared:
+        raise SystemExit("--ratio: the two policies share no toss set (seed, worlds, throws per object, device kind)")
+    per_set = [num_sets[t]["success_rate"] / den_sets[t]["success_rate"] for t in shared]
+    pooled = (sum(num_sets[t]["successes"] for t in shared) / sum(num_sets[t]["episodes"] for t in shared)) / (
+        sum(den_sets[t]["successes"] for t in shared) / sum(den_sets[t]["episodes"] for t in shared))
+    mean = sum(per_set) / len(per_set)
+    entry = {"sets": len(shared), "pooled": pooled, "mean": mean,
+             "per_set": {f"{seed} ({device}, {worlds} worlds)": v for (seed, worlds, _, device), v in zip(shared, per_set)}}
+    if len(shared) > 1:
+        sd = (sum((v - mean) ** 2 for v in per_set) / (len(per_set) - 1)) ** 0.5
+        t = T975[max(k for k in T975 if k <= len(per_set) - 1)]
+        entry["t95"] = [mean - t * sd / len(per_set) ** 0.5, mean + t * sd / len(per_set) ** 0.5]
+    return entry
+
+
 def parse(argv: list[str]) -> tuple[list[tuple[str, list[str]]], str | None]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", nargs="+", action="append", required=True, metavar="NAME REPORT",
                     help="a policy's name, then its report folders")
     ap.add_argument("--out", default=None, help="write the table as JSON here")
+    ap.add_argument("--ratio", nargs=2, action="append", default=[], metavar=("NUM", "DEN"),
+                    help="NUM's rate as a fraction of DEN's (two --policy names) on their shared toss sets")
     args = ap.parse_args(argv)
     groups = []
     for name, *paths in args.policy:
         if not paths:
             ap.error(f"--policy {name!r} has no reports")
         groups.append((name, paths))
-    return groups, args.out
+    for pair in args.ratio:
+        for name in pair:
+            if name not in [g[0] for g in groups]:
+                ap.error(f"--ratio names {name!r}, which no --policy has")
+    return groups, args.ratio, args.out
 
 
 def main(argv: list[str] | None = None) -> dict:
-    groups, out = parse(sys.argv[1:] if argv is None else argv)
-    table = {name: pool([read_report(p) for p in paths]) for name, paths in groups}
+    groups, ratios, out = parse(sys.argv[1:] if argv is None else argv)
+    reports = {name: [read_report(p) for p in paths] for name, paths in groups}
+    table = {name: pool(reports[name]) for name, _ in groups}
     for name, row in table.items():
         seeds = " / ".join(f"{100 * v:.1f}" for v in row["per_seed"].values())
         modes = ", ".join(f"{m} {100 * v['rate']:.1f}%" for m, v in row["per_mode"].items())
         lo, hi = row["ci95"]
         print(f"{name}: seeds {', '.join(row['per_seed'])}: {seeds}; pooled {100 * row['pooled']:.1f}% "
               f"[{100 * lo:.1f}, {100 * hi:.1f}] of {row['episodes']}; {modes}")
+    for num, den in ratios:
+        entry = table[f"ratio {num} / {den}"] = ratio(reports[num], reports[den])
+        spread = " (t 95% [{:.1f}, {:.1f}])".format(*(100 * v for v in entry["t95"])) if "t95" in entry else ""
+        print(f"{num} / {den} over {entry['sets']} shared toss sets: pooled {100 * entry['pooled']:.1f}%; per set "
+              f"{min(entry['per_set'].values()) * 100:.0f}-{max(entry['per_set'].values()) * 100:.0f}%, "
+              f"mean {100 * entry['mean']:.1f}%{spread}")
     if out:
         with open(out, "w") as f:
             json.dump(table, f, indent=1)

@@ -85,7 +85,7 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     student_flags = f"--device cpu --num-envs 4 --num-minibatches 1 --max-updates {first + 2}"
     job, copy, log = run_session(tmp_path, TEACHER_MIN="0", STUDENT_MIN="5", STUDENT_RESUME="checkpoints/student.pt",
                                  STUDENT_EXTRA=student_flags, PROBE_MIN="0.05", PROBE_WORLDS="8", PROBE_STEPS="40",
-                                 STUDENT_EVAL_SEEDS="1")
+                                 STUDENT_EVAL_SEEDS="1", STUDENT_RATIO_TO="results/student_train_seed?")
     assert "teacher training" not in log  # TEACHER_MIN=0: no teacher this session
     # the perception probe ran first, in one process over one recording, each PROBE_ENCODERS entry in turn
     assert log.index("perception probe: conv blind frame frame_keypoints spatial_softmax") < \
@@ -116,6 +116,10 @@ def test_student_resume_with_newer_teacher_trains_and_evaluates(tmp_path):
     assert second_set["meta"]["seed"] == 1 and "benchmark" not in second_set
     pooled = json.load(open(copy / "results/student_train_pooled.json"))["student"]
     assert set(pooled["per_seed"]) == {"0", "1"} and pooled["episodes"] == 24
+    # STUDENT_RATIO_TO: the reports its glob names (here the student's own seed 1, standing in for a teacher's) are
+    # paired with the student's on the toss sets both hold
+    ratio = json.load(open(copy / "results/student_train_pooled.json"))["ratio student / teacher"]
+    assert ratio["sets"] == 1 and ratio["pooled"] == pytest.approx(1.0)
     assert "seed 1: **Success:" in log
     assert open(committed, "rb").read() == committed_bytes
 

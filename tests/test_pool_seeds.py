@@ -43,3 +43,25 @@ def test_pooling_counts_throws_not_seeds_and_refuses_a_toss_set_twice(tmp_path, 
     assert both["episodes"] == 140 and set(both["per_seed"]) == {"0 (cuda, 512 worlds)", "0 (cpu, 64 worlds)"}
     with pytest.raises(SystemExit, match="no evaluate.py report"):
         pool_seeds.main(["--policy", "p", str(tmp_path / "missing")])
+
+
+def test_ratio_pairs_the_toss_sets_both_policies_were_scored_on(tmp_path, capsys):
+    teacher = [report(tmp_path, f"t{s}", s, (25, 50), (25, 50)) for s in (0, 1, 2)]  # 50% each
+    student = [report(tmp_path, "s0", 0, (20, 50), (25, 50)),  # 45%: 90%
+               report(tmp_path, "s2", 2, (20, 50), (20, 50)),  # 40%: 80%
+               report(tmp_path, "s10", 10, (50, 50), (50, 50))]  # a set the teacher lacks: left out
+    table = pool_seeds.main(["--policy", "student", *student, "--policy", "teacher", *teacher,
+                             "--ratio", "student", "teacher"])
+    entry = table["ratio student / teacher"]
+    assert entry["sets"] == 2
+    assert entry["pooled"] == pytest.approx((85 / 200) / (100 / 200))
+    assert entry["mean"] == pytest.approx(0.85)
+    # two sets, sd of (0.9, 0.8) = 0.0707, t(1) = 12.706: a wide interval, as it should be with two sets
+    assert entry["t95"] == pytest.approx([0.85 - 12.706 * 0.05, 0.85 + 12.706 * 0.05], abs=1e-3)
+    assert list(table["student"]["per_seed"]) == ["0", "2", "10"]  # by number, not as strings
+    assert "over 2 shared toss sets: pooled 85.0%" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        pool_seeds.main(["--policy", "student", *student, "--ratio", "student", "teacher"])  # no such policy
+    cpu = report(tmp_path, "cpu0", 0, (10, 20), (10, 20), device="cpu", worlds=64)
+    with pytest.raises(SystemExit, match="share no toss set"):
+        pool_seeds.main(["--policy", "a", cpu, "--policy", "b", teacher[0], "--ratio", "a", "b"])
