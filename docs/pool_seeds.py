@@ -11,6 +11,8 @@ TEACHER` adds one policy's rate as a fraction of another's on the toss sets both
 measure): the pooled ratio, and the mean of the per-set ratios with a Student-t 95% interval over the sets. Every report
 pooled under one name must come from the same policy; each report's toss set (its seed, world count, throws per
 object and device kind, from its meta) may appear once under one name: twice would count the same throws twice.
+Reports pooled or paired must share a protocol (object split, throw stage, overhand share, warm-up episodes): a
+novel-object set is not more throws of a training-object one.
 """
 import argparse
 import json
@@ -37,7 +39,23 @@ def toss_set(report: dict) -> tuple:
             str(meta.get("device", "")).split(":")[0])
 
 
+def protocol(report: dict) -> tuple:
+    """What the rate is of, beside the throws: the object split, throw stage, overhand share and episodes left
+    uncounted per world (`--warmup-episodes`; reports from before that flag counted every episode)."""
+    meta = report["meta"]
+    return (meta.get("split"), meta.get("throw_stage"), meta.get("overhand_share"), meta.get("warmup_episodes") or 0)
+
+
+def one_protocol(reports: list[dict], what: str) -> tuple:
+    found = sorted({protocol(r) for r in reports}, key=str)
+    if len(found) > 1:
+        raise SystemExit(f"{what} mixes evaluation protocols (object split, throw stage, overhand share, warm-up "
+                         f"episodes): {found}; a pooled rate or a ratio is of one protocol")
+    return found[0]
+
+
 def pool(reports: list[dict]) -> dict:
+    one_protocol(reports, "a --policy")
     sets = [toss_set(r) for r in reports]
     if len(set(sets)) != len(sets):
         raise SystemExit(f"a toss set given twice ({sets}): pooling it would count the same throws twice")
@@ -72,6 +90,7 @@ T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8
 
 def ratio(num: list[dict], den: list[dict]) -> dict:
     """`num`'s rate over `den`'s on the toss sets both hold, paired set by set."""
+    one_protocol(num + den, "--ratio")
     num_sets, den_sets = {toss_set(r): r for r in num}, {toss_set(r): r for r in den}
     shared = [t for t in num_sets if t in den_sets]
     if not shared:

@@ -10,7 +10,7 @@ import pool_seeds  # noqa: E402
 
 
 def report(tmp_path, name: str, seed: int, under: tuple[int, int], over: tuple[int, int], device: str = "cuda:0",
-           worlds: int = 512) -> str:
+           worlds: int = 512, split: str = "train") -> str:
     k, n = under[0] + over[0], under[1] + over[1]
     folder = tmp_path / name
     folder.mkdir()
@@ -20,7 +20,8 @@ def report(tmp_path, name: str, seed: int, under: tuple[int, int], over: tuple[i
                      "overhand": {"successes": over[0], "episodes": over[1]}},
         "per_world_episode": {"first": {"successes": k, "episodes": n}},
         "meta": {"seed": seed, "checkpoint": "c.pt", "device": device, "num_envs": worlds, "episodes_per_object": 50,
-                 "device_name": device}}))
+                 "device_name": device, "split": split, "throw_stage": 1.0, "overhand_share": 0.5,
+                 "warmup_episodes": 0}}))
     return str(folder)
 
 
@@ -65,3 +66,17 @@ def test_ratio_pairs_the_toss_sets_both_policies_were_scored_on(tmp_path, capsys
     cpu = report(tmp_path, "cpu0", 0, (10, 20), (10, 20), device="cpu", worlds=64)
     with pytest.raises(SystemExit, match="share no toss set"):
         pool_seeds.main(["--policy", "a", cpu, "--policy", "b", teacher[0], "--ratio", "a", "b"])
+
+
+def test_training_and_novel_objects_are_not_pooled_or_paired(tmp_path):
+    """A novel-object report with the same seed and size is another protocol, not the same throws or more of them."""
+    train = report(tmp_path, "train0", 0, (25, 50), (25, 50))
+    novel = report(tmp_path, "novel0", 0, (20, 50), (20, 50), split="novel")
+    novel1 = report(tmp_path, "novel1", 1, (20, 50), (20, 50), split="novel")
+    with pytest.raises(SystemExit, match="mixes evaluation protocols"):
+        pool_seeds.main(["--policy", "p", train, novel1])
+    with pytest.raises(SystemExit, match="mixes evaluation protocols"):
+        pool_seeds.main(["--policy", "student", novel, "--policy", "teacher", train, "--ratio", "student", "teacher"])
+    both = pool_seeds.main(["--policy", "student", novel, novel1, "--policy", "teacher", novel1,
+                            "--ratio", "student", "teacher"])
+    assert both["ratio student / teacher"]["sets"] == 1
