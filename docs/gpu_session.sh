@@ -300,7 +300,6 @@ if [ "$STUDENT_MIN" != 0 ]; then
         wait $pids
         for s in $STUDENT_EVAL_SEEDS; do { grep -h "Success:" "results/student_train_seed$s/results.md" \
             || echo "no report"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
-        # shellcheck disable=SC2046  # one report folder per seed
         ratio_args=""
         # shellcheck disable=SC2086  # a glob, expanded here
         [ -n "$STUDENT_RATIO_TO" ] && ratio_args="--policy teacher $(ls -d $STUDENT_RATIO_TO) --ratio student teacher"

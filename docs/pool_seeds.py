@@ -46,12 +46,11 @@ def protocol(report: dict) -> tuple:
     return (meta.get("split"), meta.get("throw_stage"), meta.get("overhand_share"), meta.get("warmup_episodes") or 0)
 
 
-def one_protocol(reports: list[dict], what: str) -> tuple:
+def one_protocol(reports: list[dict], what: str) -> None:
     found = sorted({protocol(r) for r in reports}, key=str)
     if len(found) > 1:
         raise SystemExit(f"{what} mixes evaluation protocols (object split, throw stage, overhand share, warm-up "
                          f"episodes): {found}; a pooled rate or a ratio is of one protocol")
-    return found[0]
 
 
 def pool(reports: list[dict]) -> dict:
@@ -95,6 +94,8 @@ def ratio(num: list[dict], den: list[dict]) -> dict:
     shared = [t for t in num_sets if t in den_sets]
     if not shared:
         raise SystemExit("--ratio: the two policies share no toss set (seed, worlds, throws per object, device kind)")
+    if any(den_sets[t]["successes"] == 0 for t in shared):
+        raise SystemExit("--ratio: the second policy caught nothing on a shared toss set; no ratio to take")
     per_set = [num_sets[t]["success_rate"] / den_sets[t]["success_rate"] for t in shared]
     pooled = (sum(num_sets[t]["successes"] for t in shared) / sum(num_sets[t]["episodes"] for t in shared)) / (
         sum(den_sets[t]["successes"] for t in shared) / sum(den_sets[t]["episodes"] for t in shared))
@@ -108,7 +109,7 @@ def ratio(num: list[dict], den: list[dict]) -> dict:
     return entry
 
 
-def parse(argv: list[str]) -> tuple[list[tuple[str, list[str]]], str | None]:
+def parse(argv: list[str]) -> tuple[list[tuple[str, list[str]]], list[list[str]], str | None]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", nargs="+", action="append", required=True, metavar="NAME REPORT",
                     help="a policy's name, then its report folders")
