@@ -39,6 +39,11 @@ def toss_set(report: dict) -> tuple:
             str(meta.get("device", "")).split(":")[0])
 
 
+def set_name(toss: tuple) -> str:
+    seed, worlds, _, device = toss
+    return f"{seed} ({device}, {worlds} worlds)"
+
+
 def protocol(report: dict) -> tuple:
     """What the rate is of, beside the throws: the object split, throw stage, overhand share and episodes left
     uncounted per world (`--warmup-episodes`; reports from before that flag counted every episode)."""
@@ -61,7 +66,7 @@ def pool(reports: list[dict]) -> dict:
     # the seed names a set where it alone tells them apart; else "seed (device, worlds)"
     seeds = [str(t[0]) for t in sets]
     if len(set(seeds)) != len(seeds):
-        seeds = [f"{seed} ({device}, {worlds} worlds)" for seed, worlds, _, device in sets]
+        seeds = [set_name(t) for t in sets]
     total = rate_entry(sum(r["successes"] for r in reports), sum(r["episodes"] for r in reports))
 
     def pooled_split(key: str) -> dict:
@@ -97,11 +102,10 @@ def ratio(num: list[dict], den: list[dict]) -> dict:
     if any(den_sets[t]["successes"] == 0 for t in shared):
         raise SystemExit("--ratio: the second policy caught nothing on a shared toss set; no ratio to take")
     per_set = [num_sets[t]["success_rate"] / den_sets[t]["success_rate"] for t in shared]
-    pooled = (sum(num_sets[t]["successes"] for t in shared) / sum(num_sets[t]["episodes"] for t in shared)) / (
-        sum(den_sets[t]["successes"] for t in shared) / sum(den_sets[t]["episodes"] for t in shared))
+    pooled = pool([num_sets[t] for t in shared])["pooled"] / pool([den_sets[t] for t in shared])["pooled"]
     mean = sum(per_set) / len(per_set)
     entry = {"sets": len(shared), "pooled": pooled, "mean": mean,
-             "per_set": {f"{seed} ({device}, {worlds} worlds)": v for (seed, worlds, _, device), v in zip(shared, per_set)}}
+             "per_set": {set_name(t): v for t, v in zip(shared, per_set)}}
     if len(shared) > 1:
         sd = (sum((v - mean) ** 2 for v in per_set) / (len(per_set) - 1)) ** 0.5
         t = T975[max(k for k in T975 if k <= len(per_set) - 1)]
