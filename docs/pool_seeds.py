@@ -6,9 +6,11 @@ One toss set of 600 throws moves a catch rate by several points, so policies are
         --policy teacher results/s43_seeds_h100/teacher_u1448_seed{1,2,3} results/teacher_s43_u1448_h100 --out summary.json
 
 Each --policy NAME is followed by its report folders (or results.json files). Prints a table (per seed, pooled,
-underhand and overhand, first episode after reset and later) and, with --out, writes it as JSON. `--ratio STUDENT
-TEACHER` adds one policy's rate as a fraction of another's on the toss sets both were scored on (the student issue's
-measure): the pooled ratio, and the mean of the per-set ratios with a Student-t 95% interval over the sets. Every report
+underhand and overhand, first episode after reset and later) and, with --out, writes it as JSON (with the pooled
+rates by object, scale, speed, reach and flight time too). `--ratio STUDENT TEACHER` adds one policy's rate as a
+fraction of another's on the toss sets both were scored on (the student issue's measure): the pooled ratio, the mean
+of the per-set ratios with a Student-t 95% interval over the sets, and the pooled ratio in each of those categories
+(where the student falls short: printed by object, scale and flight time, lowest first). Every report
 pooled under one name must come from the same policy; each report's toss set (its seed, world count, throws per
 object and device kind, from its meta) may appear once under one name: twice would count the same throws twice.
 Reports pooled or paired must share a protocol (object split, throw stage, overhand share, warm-up episodes): a
@@ -58,6 +60,11 @@ def one_protocol(reports: list[dict], what: str) -> None:
                          f"episodes): {found}; a pooled rate or a ratio is of one protocol")
 
 
+# evaluate.py's breakdowns of one report's throws, pooled over the reports as the whole rate is
+SPLITS = ("per_mode", "per_world_episode", "per_object", "per_scale", "per_speed", "per_reach", "per_flight")
+PRINTED_SPLITS = ("per_object", "per_scale", "per_flight")  # the ratio's categories worth a line each
+
+
 def pool(reports: list[dict]) -> dict:
     one_protocol(reports, "a --policy")
     sets = [toss_set(r) for r in reports]
@@ -70,9 +77,10 @@ def pool(reports: list[dict]) -> dict:
     total = rate_entry(sum(r["successes"] for r in reports), sum(r["episodes"] for r in reports))
 
     def pooled_split(key: str) -> dict:
-        names = sorted({name for r in reports for name in r[key]})
-        return {name: rate_entry(sum(r[key][name]["successes"] for r in reports if name in r[key]),
-                                 sum(r[key][name]["episodes"] for r in reports if name in r[key])) for name in names}
+        names = list(dict.fromkeys(name for r in reports for name in r.get(key, {})))  # evaluate.py's order
+        return {name: rate_entry(sum(r[key][name]["successes"] for r in reports if name in r.get(key, {})),
+                                 sum(r[key][name]["episodes"] for r in reports if name in r.get(key, {})))
+                for name in names}
 
     def seed_order(name: str) -> tuple:  # 2 before 10
         head = name.split(" ")[0]
@@ -81,7 +89,7 @@ def pool(reports: list[dict]) -> dict:
     return {"per_seed": {s: r["success_rate"] for s, r in sorted(zip(seeds, reports), key=lambda x: seed_order(x[0]))},
             "pooled": total["rate"], "ci95": total["ci95"], "successes": total["successes"],
             "episodes": total["episodes"],
-            "per_mode": pooled_split("per_mode"), "per_world_episode": pooled_split("per_world_episode"),
+            **{key: pooled_split(key) for key in SPLITS},
             "checkpoints": sorted({str(r["meta"].get("checkpoint")) for r in reports}),
             "devices": sorted({str(r["meta"].get("device_name")) for r in reports})}
 
@@ -102,10 +110,14 @@ def ratio(num: list[dict], den: list[dict]) -> dict:
     if any(den_sets[t]["successes"] == 0 for t in shared):
         raise SystemExit("--ratio: the second policy caught nothing on a shared toss set; no ratio to take")
     per_set = [num_sets[t]["success_rate"] / den_sets[t]["success_rate"] for t in shared]
-    pooled = pool([num_sets[t] for t in shared])["pooled"] / pool([den_sets[t] for t in shared])["pooled"]
+    num_pool, den_pool = pool([num_sets[t] for t in shared]), pool([den_sets[t] for t in shared])
     mean = sum(per_set) / len(per_set)
-    entry = {"sets": len(shared), "pooled": pooled, "mean": mean,
-             "per_set": {set_name(t): v for t, v in zip(shared, per_set)}}
+    entry = {"sets": len(shared), "pooled": num_pool["pooled"] / den_pool["pooled"], "mean": mean,
+             "per_set": {set_name(t): v for t, v in zip(shared, per_set)},
+             # by category: None where the second policy caught none of that category's throws
+             **{key: {name: (num_pool[key][name]["rate"] / den_pool[key][name]["rate"]
+                             if den_pool[key][name]["successes"] else None)
+                      for name in num_pool[key] if name in den_pool[key]} for key in SPLITS}}
     if len(shared) > 1:
         sd = (sum((v - mean) ** 2 for v in per_set) / (len(per_set) - 1)) ** 0.5
         t = T975[max(k for k in T975 if k <= len(per_set) - 1)]
@@ -149,6 +161,10 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{num} / {den} over {entry['sets']} shared toss sets: pooled {100 * entry['pooled']:.1f}%; per set "
               f"{min(entry['per_set'].values()) * 100:.0f}-{max(entry['per_set'].values()) * 100:.0f}%, "
               f"mean {100 * entry['mean']:.1f}%{spread}")
+        for key in PRINTED_SPLITS:
+            shown = sorted(((v, name) for name, v in entry[key].items() if v is not None))
+            if shown:
+                print(f"  by {key[4:]}, lowest first: " + ", ".join(f"{name} {100 * v:.0f}%" for v, name in shown))
     if out:
         with open(out, "w") as f:
             json.dump(table, f, indent=1)

@@ -80,3 +80,25 @@ def test_training_and_novel_objects_are_not_pooled_or_paired(tmp_path):
     both = pool_seeds.main(["--policy", "student", novel, novel1, "--policy", "teacher", novel1,
                             "--ratio", "student", "teacher"])
     assert both["ratio student / teacher"]["sets"] == 1
+
+
+def test_ratio_by_category_pools_each_category_over_the_shared_sets(tmp_path, capsys):
+    """Where the student falls short: each object's (scale's, flight time's) pooled rate over the teacher's."""
+    def with_objects(path: str, objects: dict) -> str:
+        file = os.path.join(path, "results.json")
+        data = json.loads(open(file).read())
+        data["per_object"] = {k: {"successes": s, "episodes": n} for k, (s, n) in objects.items()}
+        open(file, "w").write(json.dumps(data))
+        return path
+    teacher = [with_objects(report(tmp_path, f"t{s}", s, (25, 50), (25, 50)), {"rod": (20, 50), "ball": (30, 50)})
+               for s in (0, 1)]
+    student = [with_objects(report(tmp_path, "s0", 0, (20, 50), (20, 50)), {"rod": (10, 50), "ball": (30, 50)}),
+               with_objects(report(tmp_path, "s1", 1, (20, 50), (24, 50)), {"rod": (14, 50), "ball": (30, 50)}),
+               with_objects(report(tmp_path, "s9", 9, (0, 50), (0, 50)), {"rod": (0, 50), "ball": (0, 50)})]
+    table = pool_seeds.main(["--policy", "student", *student, "--policy", "teacher", *teacher,
+                             "--ratio", "student", "teacher"])
+    by_object = table["ratio student / teacher"]["per_object"]
+    assert by_object["rod"] == pytest.approx((24 / 100) / (40 / 100))  # seed 9, which the teacher lacks, left out
+    assert by_object["ball"] == pytest.approx(1.0)
+    assert table["student"]["per_object"]["rod"]["episodes"] == 150  # the policy's own pool keeps all its sets
+    assert "by object, lowest first: rod 60%, ball 100%" in capsys.readouterr().out
