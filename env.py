@@ -211,6 +211,12 @@ class CatchEnvCfg:
     # "none": obs["proprio"] is the robot's state alone
     proprio_object: str = "none"
     detect_vel_frames: int = 8  # control steps (20 ms each) of detections the "detect_vel" fit spans
+    # "detect"/"detect_vel": the camera renders at this many (odd) times depth_width x depth_height per side; the
+    # detection takes the object's pixels at that resolution (a small object is a few px of a 64x64 frame at 2 m),
+    # the depth image keeps the centre pixel of each k x k block: the ray a render at the image's size casts (an even
+    # k would shift the image a quarter pixel: 1-5 cm on the far floor), its noise and dropout drawn at the render's
+    # resolution. 1: one render at the image's size
+    detect_supersample: int = 1
     seed: int = 0
     # fields added after checkpoints were first written, and the value the older checkpoints' runs had
     # (models.dataclass_from_dict fills them in, as StudentNetCfg.PREDATED for the student's net)
@@ -276,6 +282,10 @@ class CatchEnvCfg:
                              f"got {self.proprio_object!r}")
         if self.proprio_object.startswith("detect") and not self.depth:
             raise ValueError(f"CatchEnvCfg.proprio_object={self.proprio_object!r} reads the depth frame: it needs depth=True")
+        if self.detect_supersample < 1 or self.detect_supersample % 2 == 0 or \
+                (self.detect_supersample > 1 and not self.proprio_object.startswith("detect")):
+            raise ValueError(f"CatchEnvCfg.detect_supersample must be odd (1, 3, ...), and 1 unless proprio_object is "
+                             f"'detect' or 'detect_vel', got {self.detect_supersample} with {self.proprio_object!r}")
         if self.detect_vel_frames < 2:
             raise ValueError(f"CatchEnvCfg.detect_vel_frames must be >= 2 (a velocity needs two detections), "
                              f"got {self.detect_vel_frames}")
@@ -519,7 +529,8 @@ class CatchEnv:
     def _build_camera(self):
         """Newton's batched ray-traced camera at the fixed pose behind the robot, one view per world."""
         cfg, N = self.cfg, self.num_envs
-        W, H = cfg.depth_width, cfg.depth_height
+        k = cfg.detect_supersample
+        W, H = cfg.depth_width * k, cfg.depth_height * k  # the render's size; the image's is depth_width x height
         self.camera = newton.sensors.SensorCamera(self.scene.model, load_textures=False)
         self.camera_rays = newton.sensors.SensorCamera.compute_camera_rays_pinhole(
             W, H, camera_fov=math.radians(cfg.depth_fov_deg), device=self.wp_device)
@@ -527,9 +538,10 @@ class CatchEnv:
                                   device=self.wp_device)
         self.depth_image = self.camera.allocate_image_depth_forward(N, W, H)
         self.depth_view = wp.to_torch(self.depth_image)
-        self.obs_dims["depth"] = (1, H, W)
+        self.obs_dims["depth"] = (1, cfg.depth_height, cfg.depth_width)
         # delayed like every other observation; float16 halves the ring buffer (2 bytes/px)
-        self.depth_hist = torch.zeros(self.hist_len, N, H, W, dtype=torch.float16, device=self.device)
+        self.depth_hist = torch.zeros(self.hist_len, N, cfg.depth_height, cfg.depth_width, dtype=torch.float16,
+                                      device=self.device)
         self.shape_index_image = None
         if cfg.proprio_object.startswith("detect"):
             self.shape_index_image = self.camera.allocate_image_shape_index(N, W, H)
@@ -1184,6 +1196,9 @@ class CatchEnv:
                     # a world reset this step may be thrown already (a refresh in the same step): episode_step 0
                     tracking = thrown * (self.episode_step > 0).float().unsqueeze(-1)
                     object_now = torch.cat([object_now, self.track_object(object_now, tracking)], -1)
+            k = cfg.detect_supersample
+            if k > 1:  # the centre pixel of each k x k block: the image a render at the image's size gives
+                depth = depth[:, k // 2::k, k // 2::k]
             if fill_history:
                 self.depth_hist[:] = depth.half()
             self.depth_hist[slot] = depth.half()

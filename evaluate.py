@@ -111,6 +111,9 @@ class EvalArgs:
     # acts with train_student.py's action noise, sigma 0.37 unless StudentCfg.action_std says otherwise); 0: the
     # protocol (deterministic actions)
     action_noise: float = 0.0
+    # a detecting student's camera renders at this many (odd) times its image's size per side for the object's
+    # detection (CatchEnvCfg.detect_supersample; its image is unchanged); None -> the student's trained value (1)
+    detect_supersample: int | None = None
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -168,7 +171,8 @@ TRAINED_PHYSICS_FIELDS = ("physics_dt", "substeps", "collide_every")
 # CatchEnvCfg fields a policy is evaluated with as it was trained: its start poses, what its actions mean, its physics
 # (the object's contacts: every checkpoint before the thirty-fifth session learned under "max" and "variant_default")
 TRAINED_ENV_FIELDS = ("overhand_pose", "arm_action", "arm_action_scale", "palm_speed", "palm_rate", "ik_damping",
-                      "ik_rotation_weight", "object_friction_rule", "object_solref", "detect_vel_frames") + \
+                      "ik_rotation_weight", "object_friction_rule", "object_solref", "detect_vel_frames",
+                      "detect_supersample") + \
     TRAINED_PHYSICS_FIELDS
 
 
@@ -798,7 +802,10 @@ def write_markdown(res: dict, path: str) -> None:
              + ("" if not meta.get("warmup_episodes") else
                 f" **Each world's first {meta['warmup_episodes']} episode(s) not counted** (the protocol counts them).")
              + ("" if not meta.get("action_noise") else
-                f" **Actions with Gaussian noise, sigma {meta['action_noise']:g}** (the protocol's are deterministic)."),
+                f" **Actions with Gaussian noise, sigma {meta['action_noise']:g}** (the protocol's are deterministic).")
+             + ("" if meta.get("detect_supersample", 1) == 1 else
+                f" **The object detected on a render {meta['detect_supersample']}x the image's size per side**"
+                " (`--detect-supersample`)."),
              "",
              f"**Success: {_pct(rate_entry(res['successes'], res['episodes']))}** "
              f"({res['successes']} / {res['episodes']})", ""]
@@ -1217,6 +1224,8 @@ def make_env_cfg(args: EvalArgs, split: str, toss_file: str | None = None, polic
         kw["manifest"] = args.manifest
     if hasattr(policy, "env_overrides"):
         kw.update(policy.env_overrides())
+    if args.detect_supersample is not None:
+        kw["detect_supersample"] = args.detect_supersample
     return CatchEnvCfg(**kw)
 
 
@@ -1235,6 +1244,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if not args.action_noise >= 0.0:
         print(f"error: --action-noise must be >= 0 (a std, action units), got {args.action_noise!r}", file=sys.stderr)
+        return 2
+    if args.detect_supersample is not None and (args.detect_supersample < 1 or args.detect_supersample % 2 == 0
+                                                 or args.policy != "student"):
+        print(f"error: --detect-supersample must be odd (1, 3, ...) and is for --policy student (its object "
+              f"detection), got "
+              f"{args.detect_supersample!r} with --policy {args.policy}", file=sys.stderr)
         return 2
     for flag, value in (("--throw-stage", args.throw_stage), ("--overhand-share", args.overhand_share)):
         if value is not None and not 0.0 <= value <= 1.0:
@@ -1296,7 +1311,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": shlex.join(["python", "evaluate.py"] + argv), "device": device,
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
-            "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise}
+            "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
+            "detect_supersample": getattr(env.cfg, "detect_supersample", 1)}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,
                        viewer=live, meta=meta, warmup_episodes=args.warmup_episodes)

@@ -153,6 +153,7 @@ class StudentCfg:
     # localisation; "none"
     proprio_object: str = "none"
     detect_vel_frames: int = 8  # control steps of detections the "detect_vel" fit spans (CatchEnvCfg.detect_vel_frames)
+    detect_supersample: int = 1  # the detection's render, times the image's size per side (CatchEnvCfg.detect_supersample)
     depth_width: int = 64  # px (CatchEnvCfg.depth_width)
     depth_height: int = 64  # px
     # m, the point the camera behind the robot looks at (CatchEnvCfg.depth_camera_target: level by default); a resumed
@@ -300,7 +301,8 @@ def make_env(cfg: StudentCfg, teacher_payload: dict, rank: int = 0):
     env_cfg = dataclasses.replace(base, depth=True, depth_width=cfg.depth_width, depth_height=cfg.depth_height,
                                   depth_camera_target=tuple(cfg.depth_camera_target),  # the student's, not the teacher's
                                   proprio_object=cfg.proprio_object, detect_vel_frames=cfg.detect_vel_frames,
-                                  throw_curriculum=False, object_curriculum=False, toss_file=None, seed=cfg.seed + rank)
+                                  detect_supersample=cfg.detect_supersample, throw_curriculum=False,
+                                  object_curriculum=False, toss_file=None, seed=cfg.seed + rank)
     env = CatchEnv(cfg.num_envs, cfg.device, env_cfg)
     env.load_state_dict(teacher_payload["env"])  # stages as the teacher left them; they no longer move
     if rank > 0:  # the teacher's env RNG came with the state: other ranks draw tosses of their own

@@ -198,3 +198,41 @@ def test_the_first_throw_after_a_reset_is_seen_as_late_as_any_other(depth_env):
             # planned start with the thrown flag off, as in every wait)
             assert (o["proprio"][:, -8:] == 0).all(), o["proprio"][:, -8:]
     assert (seen[2]["proprio"][:, -5] == 1.0).all(), "the launch frame's object was not detected"
+
+
+def test_a_supersampled_detection_sees_more_of_the_object_and_leaves_the_image_as_it_was(depth_env, tmp_path):
+    """CatchEnvCfg.detect_supersample 3: the detection's render is 192x192, the student's image still 64x64 and the
+    same picture (the centre pixel of each 3x3 block: the 64x64 render's own ray)."""
+    import dataclasses
+
+    from env import CatchEnv
+    env1 = depth_env
+    env2 = CatchEnv(2, "cpu", dataclasses.replace(env1.cfg, detect_supersample=3))
+    env2.reset()
+    obs, *_ = env2.step(torch.zeros(env2.num_envs, env2.num_actions))
+    assert obs["depth"].shape == (2, 1, env1.cfg.depth_height, env1.cfg.depth_width)
+    assert env2.obs_dims["depth"] == env1.obs_dims["depth"]
+    far_pos = (2.0, 0.2, 0.9)  # 2.6 m from the camera (inside depth_far, 3 m): the ball is 0.9 px of the 64x64 frame
+    images, detections, pixels = [], [], []
+    env2.q[:, :22] = env1.q[:, :22]  # the robot as the module's env has it (earlier tests stepped it)
+    for env in (env1, env2):
+        place_object(env, 0, far_pos)
+        place_object(env, 1, far_pos)
+        depth = env.render_depth()
+        holes = torch.zeros_like(depth, dtype=torch.bool)
+        detections.append(env.detect_object(depth, holes)[0])
+        k = env.cfg.detect_supersample
+        images.append(depth[0, k // 2::k, k // 2::k])
+        hit = env.shape_index_view.to(torch.int64).clamp(max=env.shape_is_object.numel() - 1)
+        pixels.append(int((env.shape_is_object[hit] & (env.depth_view < env.cfg.depth_far))[0].sum()))
+    assert images[0].shape == images[1].shape
+    # the same rays (a quarter-pixel shift, k = 2, moves 24% of them by over 1 cm: the far floor's rows)
+    assert torch.allclose(images[0], images[1], atol=1e-3), (images[0] - images[1]).abs().max()
+    # nine times the rays: the 3.25 cm ball 2.6 m out, which one ray of the 64x64 frame hits or none, is found
+    assert pixels[1] >= 3 and pixels[1] >= 6 * pixels[0], pixels
+    with pytest.raises(ValueError, match="odd"):
+        dataclasses.replace(env1.cfg, detect_supersample=2).validate()
+    for detected, seen in zip(detections, pixels):
+        assert detected[3] == float(seen > 0), (detected, seen)
+        if seen:
+            assert (detected[:3] - torch.tensor(far_pos)).norm() < 0.08, detected

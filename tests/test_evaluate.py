@@ -502,6 +502,10 @@ def test_action_noise_acts_around_the_policy_reproducibly(capsys):
     assert not torch.equal(a[0], a[1])  # fresh noise every step
     assert ev.main(["--policy", "still", "--action-noise", "-0.1", "--device", "cpu"]) == 2
     assert "--action-noise must be >= 0" in capsys.readouterr().err
+    # the supersampled detection is a student's, and odd (an even factor would shift its image a quarter pixel)
+    for policy, factor in (("still", "3"), ("student", "2"), ("student", "0")):
+        assert ev.main(["--policy", policy, "--detect-supersample", factor, "--device", "cpu"]) == 2
+        assert "--detect-supersample must be odd" in capsys.readouterr().err
 
     class PastTheBound:  # a teacher or student whose means lie past the env's clamp, as many of theirs do
         path = "(past the bound)"
