@@ -559,8 +559,9 @@ class CatchEnv:
             self.camera_quat = torch.tensor(cam[3:], dtype=torch.float32, device=self.device)
 
     def render_depth(self) -> torch.Tensor:
-        """Planar depth in m, (N, H, W), clipped to [near, far]; misses read far. With proprio_object "detect" the
-        same render also writes the hit shape of every pixel (self.shape_index_view)."""
+        """Planar depth in m, (N, H, W) (k times each side at detect_supersample k: the image is taken from it),
+        clipped to [near, far]; misses read far. With proprio_object "detect" the same render also writes the hit
+        shape of every pixel (self.shape_index_view)."""
         cfg = self.cfg
         state = self.physics.state_0
         self.scene.model.bvh_refit_shapes(state)
