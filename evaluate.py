@@ -1248,8 +1248,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.detect_supersample is not None and (args.detect_supersample < 1 or args.detect_supersample % 2 == 0
                                                  or args.policy != "student"):
         print(f"error: --detect-supersample must be odd (1, 3, ...) and is for --policy student (its object "
-              f"detection), got "
-              f"{args.detect_supersample!r} with --policy {args.policy}", file=sys.stderr)
+              f"detection), got {args.detect_supersample!r} with --policy {args.policy}", file=sys.stderr)
         return 2
     for flag, value in (("--throw-stage", args.throw_stage), ("--overhand-share", args.overhand_share)):
         if value is not None and not 0.0 <= value <= 1.0:
@@ -1312,7 +1311,7 @@ def main(argv: list[str] | None = None) -> int:
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
             "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
-            "detect_supersample": getattr(env.cfg, "detect_supersample", 1)}
+            "detect_supersample": env.cfg.detect_supersample}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,
                        viewer=live, meta=meta, warmup_episodes=args.warmup_episodes)

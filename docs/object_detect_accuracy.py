@@ -5,7 +5,8 @@ random tosses, the student's camera), with the detection on. At every step with 
 student receives (the centroid of the object's pixels in its delayed, noisy frame, back-projected) is compared with
 the object's position as the teacher observes it (obs["policy"], as old as that frame, 1 cm noise), by the object's
 distance from the palm, and in flight (0.3 m or more from the palm) by the object's scale (the student catches the
-smallest scales least well against the teacher: docs/benchmarks.md, forty-sixth session). The student's learnt aux heads are the yardstick: docs/benchmarks.md, "The third student".
+smallest scales least well against the teacher: docs/benchmarks.md, forty-sixth session). The student's learnt aux
+heads are the yardstick: docs/benchmarks.md, "The third student".
 The velocity the detections' fit gives ("detect_vel": the same centroid, then the fit's velocity) is compared with
 the object's true velocity at the frame's time (the critic's, noise-free, taken as many steps back as the world's
 latency).
@@ -82,7 +83,8 @@ def main(argv=None) -> dict:
             obs, _, done, _ = env.step(action.clamp(-1.0, 1.0))
             hidden = reset_hidden(hidden, done)
     band_of, seen, err = torch.cat(band_of), torch.cat(seen), torch.cat(err)
-    known, vel_err, true_speed, scale_of = torch.cat(known), torch.cat(vel_err), torch.cat(true_speed), torch.cat(scale_of)
+    known, vel_err, true_speed = torch.cat(known), torch.cat(vel_err), torch.cat(true_speed)
+    scale_of = torch.cat(scale_of)
     rows = []
     print(f"{args.worlds} worlds x {args.steps} steps, {args.px}x{args.px} (detection at x{args.supersample}), "
           f"teacher {args.teacher}: "

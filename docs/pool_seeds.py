@@ -77,10 +77,10 @@ def pool(reports: list[dict]) -> dict:
     total = rate_entry(sum(r["successes"] for r in reports), sum(r["episodes"] for r in reports))
 
     def pooled_split(key: str) -> dict:
-        names = list(dict.fromkeys(name for r in reports for name in r.get(key, {})))  # evaluate.py's order
-        return {name: rate_entry(sum(r[key][name]["successes"] for r in reports if name in r.get(key, {})),
-                                 sum(r[key][name]["episodes"] for r in reports if name in r.get(key, {})))
-                for name in names}
+        tables = [r.get(key, {}) for r in reports]  # a report from before a breakdown lacks it
+        names = list(dict.fromkeys(name for t in tables for name in t))  # evaluate.py's order
+        return {name: rate_entry(sum(t[name]["successes"] for t in tables if name in t),
+                                 sum(t[name]["episodes"] for t in tables if name in t)) for name in names}
 
     def seed_order(name: str) -> tuple:  # 2 before 10
         head = name.split(" ")[0]
