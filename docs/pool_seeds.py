@@ -10,7 +10,8 @@ underhand and overhand, first episode after reset and later) and, with --out, wr
 rates by object, scale, speed, reach and flight time too). `--ratio STUDENT TEACHER` adds one policy's rate as a
 fraction of another's on the toss sets both were scored on (the student issue's measure): the pooled ratio, the mean
 of the per-set ratios with a Student-t 95% interval over the sets, and the pooled ratio in each of those categories
-(where the student falls short: printed by object, scale and flight time, lowest first). Every report
+(where the student falls short: printed by object, scale and flight time, lowest first; `--plot PNG` draws those
+three as bars, one colour per --ratio, each category's bars in the order given). Every report
 pooled under one name must come from the same policy; each report's toss set (its seed, world count, throws per
 object and device kind, from its meta) may appear once under one name: twice would count the same throws twice.
 Reports pooled or paired must share a protocol (object split, throw stage, overhand share, warm-up episodes): a
@@ -132,7 +133,11 @@ def parse(argv: list[str]) -> tuple[list[tuple[str, list[str]]], list[list[str]]
     ap.add_argument("--out", default=None, help="write the table as JSON here")
     ap.add_argument("--ratio", nargs=2, action="append", default=[], metavar=("NUM", "DEN"),
                     help="NUM's rate as a fraction of DEN's (two --policy names) on their shared toss sets")
+    ap.add_argument("--plot", default=None, metavar="PNG",
+                    help="the --ratio pairs by object, scale and flight time as bars, into this PNG")
     args = ap.parse_args(argv)
+    if args.plot and not args.ratio:
+        ap.error("--plot draws the --ratio pairs: give at least one")
     groups = []
     for name, *paths in args.policy:
         if not paths:
@@ -142,11 +147,43 @@ def parse(argv: list[str]) -> tuple[list[tuple[str, list[str]]], list[list[str]]
         for name in pair:
             if name not in [g[0] for g in groups]:
                 ap.error(f"--ratio names {name!r}, which no --policy has")
-    return groups, args.ratio, args.out
+    return groups, args.ratio, args.out, args.plot
+
+
+def plot_ratios(table: dict, ratios: list[list[str]], path: str) -> None:
+    """One panel per PRINTED_SPLITS entry: each category's ratio for every pair, with the student issue's 90% and
+    parity marked. Objects are sorted by the first pair's ratio, lowest first, so the shortfall reads left to right;
+    scales and flight times keep their own order."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    entries = [(f"{num} / {den}", table[f"ratio {num} / {den}"]) for num, den in ratios]
+    fig, axes = plt.subplots(len(PRINTED_SPLITS), 1, figsize=(11, 3.2 * len(PRINTED_SPLITS)))
+    width = 0.8 / len(entries)
+    for ax, key in zip(axes, PRINTED_SPLITS):
+        first = entries[0][1][key]
+        names = [n for n in first if first[n] is not None]
+        if key == "per_object":
+            names.sort(key=lambda n: first[n])
+        names += [n for e in entries[1:] for n, v in e[1][key].items() if v is not None and n not in names]
+        for i, (label, entry) in enumerate(entries):
+            values = [100 * entry[key][n] if entry[key].get(n) is not None else 0.0 for n in names]
+            ax.bar([j + (i - (len(entries) - 1) / 2) * width for j in range(len(names))], values, width,
+                   label=f"{label} (pooled {100 * entry['pooled']:.1f}%)")
+        ax.axhline(100, color="k", lw=0.8)
+        ax.axhline(90, color="k", lw=0.8, ls="--")
+        ax.set_xticks(range(len(names)), names)
+        ax.set_ylabel("% of the denominator")
+        ax.set_title(f"by {key[4:]}")
+        ax.set_ylim(0, 1.3 * max(ax.get_ylim()[1], 100))
+    axes[0].legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    groups, ratios, out = parse(sys.argv[1:] if argv is None else argv)
+    groups, ratios, out, plot = parse(sys.argv[1:] if argv is None else argv)
     reports = {name: [read_report(p) for p in paths] for name, paths in groups}
     table = {name: pool(reports[name]) for name, _ in groups}
     for name, row in table.items():
@@ -168,6 +205,9 @@ def main(argv: list[str] | None = None) -> dict:
     if out:
         with open(out, "w") as f:
             json.dump(table, f, indent=1)
+    if plot:
+        plot_ratios(table, ratios, plot)
+        print(f"wrote {plot}")
     return table
 
 

@@ -348,6 +348,18 @@ def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_
     assert ev.make_env_cfg(args, "train", policy=ev.StillPolicy()).overhand_pose == "palm_forward"  # the default
 
 
+def test_committed_student_is_scored_with_the_detection_it_was_trained_at():
+    """The committed student learned on detections from a render three times finer than its 64x64 image
+    (detect_supersample 3): evaluate.py scores it so by default, and --detect-supersample overrides that. No scene."""
+    root = os.path.join(os.path.dirname(__file__), "..")
+    policy = ev.load_student(os.path.join(root, "checkpoints/student.pt"), "cpu")
+    trained = ev.make_env_cfg(ev.EvalArgs(policy="student"), "train", policy=policy)
+    assert trained.detect_supersample == 3 and (trained.depth_width, trained.depth_height) == (64, 64)
+    assert trained.proprio_object == "detect_vel"
+    plain = ev.make_env_cfg(ev.EvalArgs(policy="student", detect_supersample=1), "train", policy=policy)
+    assert plain.detect_supersample == 1 and dataclasses.replace(plain, detect_supersample=3) == trained
+
+
 def test_student_checkpoint_loads_and_asks_for_its_depth_camera(env, tmp_path):
     from models import StudentNetCfg, StudentPolicy
     from train_student import CHECKPOINT_FORMAT as STUDENT_FORMAT

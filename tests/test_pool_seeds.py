@@ -102,3 +102,16 @@ def test_ratio_by_category_pools_each_category_over_the_shared_sets(tmp_path, ca
     assert by_object["ball"] == pytest.approx(1.0)
     assert table["student"]["per_object"]["rod"]["episodes"] == 150  # the policy's own pool keeps all its sets
     assert "by object, lowest first: rod 60%, ball 100%" in capsys.readouterr().out
+
+
+def test_plot_draws_the_ratio_pairs_and_needs_one(tmp_path, capsys):
+    """--plot: the ratio by object, scale and flight time as a PNG; without a --ratio there is nothing to draw."""
+    teacher = [report(tmp_path, f"t{s}", s, (25, 50), (25, 50)) for s in (0, 1)]
+    student = [report(tmp_path, f"s{s}", s, (20, 50), (22, 50)) for s in (0, 1)]
+    png = tmp_path / "ratio.png"
+    pool_seeds.main(["--policy", "student", *student, "--policy", "teacher", *teacher, "--ratio", "student", "teacher",
+                     "--plot", str(png)])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"wrote {png}" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        pool_seeds.main(["--policy", "student", *student, "--plot", str(tmp_path / "none.png")])
+    assert "--plot draws the --ratio pairs" in capsys.readouterr().err and not (tmp_path / "none.png").exists()
