@@ -165,7 +165,7 @@ def plot_ratios(table: dict, ratios: list[list[str]], path: str) -> None:
         names = [n for n in first if first[n] is not None]
         if key == "per_object":
             names.sort(key=lambda n: first[n])
-        names += [n for e in entries[1:] for n, v in e[1][key].items() if v is not None and n not in names]
+        names = list(dict.fromkeys(names + [n for e in entries[1:] for n, v in e[1][key].items() if v is not None]))
         for i, (label, entry) in enumerate(entries):
             values = [100 * entry[key][n] if entry[key].get(n) is not None else 0.0 for n in names]
             ax.bar([j + (i - (len(entries) - 1) / 2) * width for j in range(len(names))], values, width,
