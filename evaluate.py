@@ -114,6 +114,26 @@ class EvalArgs:
     # a detecting student's camera renders at this many (odd) times its image's size per side for the object's
     # detection (CatchEnvCfg.detect_supersample; its image is unchanged); None -> the student's trained value (1)
     detect_supersample: int | None = None
+    # a diagnosis: CatchEnvCfg fields set for this evaluation, each KEY=VALUE with VALUE in JSON, e.g. noise_obj_vel=0
+    # (the object's velocity observed exactly) or obs_latency_steps=[1,1] (20 ms old observations); () the protocol
+    env_set: tuple[str, ...] = ()
+
+
+def parse_env_set(items) -> dict:
+    """--env-set's KEY=VALUE strings as CatchEnvCfg keyword arguments; ValueError on an unknown field or bad value."""
+    from env import CatchEnvCfg
+    fields = {f.name for f in dataclasses.fields(CatchEnvCfg)}
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--env-set takes KEY=VALUE with KEY a CatchEnvCfg field, got {item!r}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            raise ValueError(f"--env-set {key}: VALUE must be JSON (a number, [lo, hi], \"text\"), got {text!r}") from None
+        out[key] = tuple(value) if isinstance(value, list) else value
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -805,7 +825,9 @@ def write_markdown(res: dict, path: str) -> None:
                 f" **Actions with Gaussian noise, sigma {meta['action_noise']:g}** (the protocol's are deterministic).")
              + ("" if meta.get("detect_supersample", 1) == 1 else
                 f" **The object detected on a render {meta['detect_supersample']}x the image's size per side**"
-                " (`--detect-supersample`)."),
+                " (`--detect-supersample`).")
+             + ("" if not meta.get("env_set") else
+                f" **Environment changed from the protocol's: {', '.join(meta['env_set'])}** (`--env-set`)."),
              "",
              f"**Success: {_pct(rate_entry(res['successes'], res['episodes']))}** "
              f"({res['successes']} / {res['episodes']})", ""]
@@ -1226,6 +1248,7 @@ def make_env_cfg(args: EvalArgs, split: str, toss_file: str | None = None, polic
         kw.update(policy.env_overrides())
     if args.detect_supersample is not None:
         kw["detect_supersample"] = args.detect_supersample
+    kw.update(parse_env_set(args.env_set))
     return CatchEnvCfg(**kw)
 
 
@@ -1254,6 +1277,14 @@ def main(argv: list[str] | None = None) -> int:
         if value is not None and not 0.0 <= value <= 1.0:
             print(f"error: {flag} must be in [0, 1], got {value!r}", file=sys.stderr)
             return 2
+    try:
+        env_set = parse_env_set(args.env_set)
+        if env_set:
+            from env import CatchEnvCfg
+            CatchEnvCfg(**env_set).validate()
+    except (ValueError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     split = "novel" if args.novel else "train"
     out_dir = args.out or os.path.join("results", split)
@@ -1311,7 +1342,7 @@ def main(argv: list[str] | None = None) -> int:
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
             "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
-            "detect_supersample": env.cfg.detect_supersample}
+            "detect_supersample": env.cfg.detect_supersample, "env_set": list(args.env_set)}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,
                        viewer=live, meta=meta, warmup_episodes=args.warmup_episodes)

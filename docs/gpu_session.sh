@@ -70,6 +70,7 @@ PROBE_WORLDS=${PROBE_WORLDS:-512}
 PROBE_STEPS=${PROBE_STEPS:-900}
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
+TEACHER_EVAL_S=${TEACHER_EVAL_S:-240}  # the trained teacher's evaluation time cap in s (more where other work shares the card)
 EVAL_EXTRA=${EVAL_EXTRA:-}  # more evaluate.py flags for every evaluation, e.g. "--bench-tosses none" (no 25 fixed tosses)
 CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
 SOLVER_BENCH=${SOLVER_BENCH:-1}  # 0: skip stage 7
@@ -248,7 +249,7 @@ EOF
 cp checkpoints/teacher.pt "$JOB/" 2>/dev/null; cp runs/teacher/checkpoint.pt "$JOB/teacher_full.pt" 2>/dev/null
 
 log "teacher evaluation: training objects"
-protocol_eval 240 --checkpoint checkpoints/teacher.pt --out results/teacher_train \
+protocol_eval "$TEACHER_EVAL_S" --checkpoint checkpoints/teacher.pt --out results/teacher_train \
     $([ "$VIDEO" = 1 ] && echo --video results/teacher_train/catches.gif)
 cp results/teacher_train/results.md results/teacher_train.md 2>/dev/null  # the report the README links
 if [ "$NOVEL_EVAL" = 1 ]; then

@@ -531,3 +531,22 @@ def test_action_noise_acts_around_the_policy_reproducibly(capsys):
     # the noise goes on the unclamped mean, as in training (train_student.collect), so a mean 2.5 past the bound
     # stays on it under sigma 0.2; on the clamped one, half its actions would fall inside
     assert torch.equal(ev.NoisyPolicy(PastTheBound(), 0.2)({}, env, starts), torch.ones(64, 22))
+
+
+def test_env_set_changes_only_the_fields_named_over_the_checkpoints_own(capsys):
+    """--env-set (a diagnosis) sets CatchEnvCfg fields for one evaluation, over what the committed teacher's checkpoint
+    asks for, and leaves the rest as the protocol's; a field that does not exist or a bad value is one clear error,
+    before any env is built. No scene."""
+    root = os.path.join(os.path.dirname(__file__), "..")
+    teacher = ev.load_teacher(os.path.join(root, "checkpoints/teacher.pt"), "cpu")
+    protocol = ev.make_env_cfg(ev.EvalArgs(), "train", policy=teacher)
+    exact = ev.make_env_cfg(ev.EvalArgs(env_set=("noise_obj_vel=0", "obs_latency_steps=[1, 1]", "substeps=8")),
+                            "train", policy=teacher)
+    assert (exact.noise_obj_vel, exact.obs_latency_steps, exact.substeps) == (0, (1, 1), 8)
+    assert protocol.noise_obj_vel > 0 and protocol.substeps == teacher.env_overrides()["substeps"] != 8
+    assert dataclasses.replace(exact, noise_obj_vel=protocol.noise_obj_vel, obs_latency_steps=protocol.obs_latency_steps,
+                               substeps=protocol.substeps) == protocol
+    for bad, says in (("noise_obj_speed=0", "a CatchEnvCfg field"), ("noise_obj_vel", "a CatchEnvCfg field"),
+                      ("noise_obj_vel=fast", "must be JSON"), ("obs_latency_steps=[9,2]", "low <= high")):
+        assert ev.main(["--env-set", bad, "--device", "cpu", "--policy", "still"]) == 2
+        assert says in capsys.readouterr().err, bad
