@@ -7,7 +7,7 @@
 # Stages: (0) optional, the committed teacher on the protocol before anything else (PRE_EVAL=1); (1) the PPO update's RNN pass, step loop vs segments -> pick the faster; (2) the environment under the
 # committed teacher (in-hand contact load), eager vs captured refresh -> pick the faster; (2b) optional A/B of two
 # fresh teachers, joint-space vs palm-space arm actions (ARM_AB_MIN); (3) teacher training (TEACHER_MIN=0: none);
-# (4) evaluations (training objects with a GIF, novel objects); (5) optional student; (6) the kernel cache packed for
+# (4) evaluations (training objects with a GIF, more toss sets at once with TEACHER_EVAL_SEEDS, novel objects); (5) optional student; (6) the kernel cache packed for
 # the next session; (7) physics-setting benchmark under the teacher; (8) random-action benchmark at 1024, 4096 and 8192 worlds, and the
 # eager refresh and each PLAIN_SETS line at the largest.
 # On a lent machine that can be taken back mid-run (it happened twice in the fifth session, and everything not yet
@@ -70,7 +70,7 @@ PROBE_WORLDS=${PROBE_WORLDS:-512}
 PROBE_STEPS=${PROBE_STEPS:-900}
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
-TEACHER_EVAL_S=${TEACHER_EVAL_S:-240}  # the trained teacher's evaluation time cap in s (more where other work shares the card)
+# TEACHER_EVAL_S: the trained teacher's (seed 0) evaluation time cap in s; default 240, 480 with TEACHER_EVAL_SEEDS
 EVAL_EXTRA=${EVAL_EXTRA:-}  # more evaluate.py flags for every evaluation, e.g. "--bench-tosses none" (no 25 fixed tosses)
 CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
 SOLVER_BENCH=${SOLVER_BENCH:-1}  # 0: skip stage 7
@@ -98,6 +98,13 @@ STUDENT_EVAL_SEEDS=${STUDENT_EVAL_SEEDS:-}
 # "results/s45_seeds_h200/teacher_u1448_seed*" (the committed teacher on GPU seeds 0-15, H200): the pooled JSON then
 # holds the student's rate as a fraction of the teacher's on the sets both hold ("ratio student / teacher")
 STUDENT_RATIO_TO=${STUDENT_RATIO_TO:-}
+# the same for the trained teacher: toss sets beside seed 0's (started with its evaluation, all at once) into
+# results/teacher_train_seed<S>, pooled into results/teacher_train_pooled.json; TEACHER_RATIO_TO names a reference's
+# reports, e.g. "results/s45_seeds_h200/teacher_u1448_seed*" (the update-1448 teacher; "ratio teacher / reference")
+TEACHER_EVAL_SEEDS=${TEACHER_EVAL_SEEDS:-}
+TEACHER_RATIO_TO=${TEACHER_RATIO_TO:-}
+if [ -z "${TEACHER_EVAL_S:-}" ] && [ -n "$TEACHER_EVAL_SEEDS" ]; then TEACHER_EVAL_S=480; fi  # the card is shared then
+TEACHER_EVAL_S=${TEACHER_EVAL_S:-240}
 mkdir -p "$JOB"
 export PYTHONUNBUFFERED=1
 ORIG=$PWD
@@ -169,6 +176,30 @@ rows = [json.loads(l) for l in open(sys.argv[1]) if l.startswith("{")]
 k = sys.argv[2]
 print(int(len(rows) >= 2 and rows[-1][k] < 0.95 * rows[-2][k]))
 EOF
+}
+
+toss_sets_start() {  # toss_sets_start WHO SEEDS FLAGS...: evaluate.py FLAGS on each toss set of SEEDS at once, in the
+    # background, without the 25 benchmark tosses, into results/WHO_train_seed<S>; their pids in $toss_set_pids
+    local who=$1 seeds=$2 s; shift 2
+    toss_set_pids=""
+    for s in $seeds; do
+        protocol_eval 300 --seed "$s" --bench-tosses none "$@" --out "results/${who}_train_seed$s" &
+        toss_set_pids="$toss_set_pids $!"
+    done
+}
+toss_sets_pool() {  # toss_sets_pool WHO SEEDS RATIO_TO REF: wait for toss_sets_start's evaluations, log each set's rate,
+    # pool them with seed 0's (results/WHO_train) into results/WHO_train_pooled.json, with WHO's rate as a fraction of
+    # REF's on the sets both hold where RATIO_TO (a glob) names REF's reports
+    local who=$1 seeds=$2 ratio_to=$3 ref=$4 s ratio_args=""
+    # shellcheck disable=SC2086  # pids: one per seed
+    wait $toss_set_pids
+    for s in $seeds; do { grep -h "Success:" "results/${who}_train_seed$s/results.md" \
+        || echo "no report"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
+    # shellcheck disable=SC2086  # a glob, expanded here
+    [ -n "$ratio_to" ] && ratio_args="--policy $ref $(ls -d $ratio_to) --ratio $who $ref"
+    # shellcheck disable=SC2046,SC2086  # one report folder per seed; ratio_args: words
+    run python3 docs/pool_seeds.py --out "results/${who}_train_pooled.json" --policy "$who" "results/${who}_train" \
+        $(for s in $seeds; do echo "results/${who}_train_seed$s"; done) $ratio_args
 }
 
 # WARP_CACHE_TAR: an absolute path (the private copy leaves .gpu/ out), e.g. $PWD/.gpu/warp_cache.part.00 carried in:
@@ -248,10 +279,15 @@ print("checkpoints/teacher.pt", os.path.getsize("checkpoints/teacher.pt"), "byte
 EOF
 cp checkpoints/teacher.pt "$JOB/" 2>/dev/null; cp runs/teacher/checkpoint.pt "$JOB/teacher_full.pt" 2>/dev/null
 
-log "teacher evaluation: training objects"
+log "teacher evaluation: training objects${TEACHER_EVAL_SEEDS:+, with toss sets $TEACHER_EVAL_SEEDS at once}"
+[ -n "$TEACHER_EVAL_SEEDS" ] && toss_sets_start teacher "$TEACHER_EVAL_SEEDS" --checkpoint checkpoints/teacher.pt
 protocol_eval "$TEACHER_EVAL_S" --checkpoint checkpoints/teacher.pt --out results/teacher_train \
     $([ "$VIDEO" = 1 ] && echo --video results/teacher_train/catches.gif)
 cp results/teacher_train/results.md results/teacher_train.md 2>/dev/null  # the report the README links
+if [ -n "$TEACHER_EVAL_SEEDS" ]; then
+    log "teacher evaluation: toss sets $TEACHER_EVAL_SEEDS, pooled with seed 0's"
+    toss_sets_pool teacher "$TEACHER_EVAL_SEEDS" "$TEACHER_RATIO_TO" reference
+fi
 if [ "$NOVEL_EVAL" = 1 ]; then
     log "teacher evaluation: novel objects"
     protocol_eval 240 --checkpoint checkpoints/teacher.pt --novel --out results/teacher_novel
@@ -291,22 +327,8 @@ if [ "$STUDENT_MIN" != 0 ]; then
     cp results/student_train/results.md results/student_train.md 2>/dev/null
     if [ -n "$STUDENT_EVAL_SEEDS" ]; then  # all at once (eight 512-world ones took 62 s on an H100)
         log "student evaluation: toss sets $STUDENT_EVAL_SEEDS at once, pooled with seed 0's"
-        pids=""
-        for s in $STUDENT_EVAL_SEEDS; do
-            protocol_eval 300 --seed "$s" --bench-tosses none --policy student --checkpoint runs/student/checkpoint.pt \
-                --out "results/student_train_seed$s" &
-            pids="$pids $!"
-        done
-        # shellcheck disable=SC2086  # pids: one per seed
-        wait $pids
-        for s in $STUDENT_EVAL_SEEDS; do { grep -h "Success:" "results/student_train_seed$s/results.md" \
-            || echo "no report"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
-        ratio_args=""
-        # shellcheck disable=SC2086  # a glob, expanded here
-        [ -n "$STUDENT_RATIO_TO" ] && ratio_args="--policy teacher $(ls -d $STUDENT_RATIO_TO) --ratio student teacher"
-        # shellcheck disable=SC2046,SC2086  # one report folder per seed; ratio_args: words
-        run python3 docs/pool_seeds.py --out results/student_train_pooled.json --policy student results/student_train \
-            $(for s in $STUDENT_EVAL_SEEDS; do echo "results/student_train_seed$s"; done) $ratio_args
+        toss_sets_start student "$STUDENT_EVAL_SEEDS" --policy student --checkpoint runs/student/checkpoint.pt
+        toss_sets_pool student "$STUDENT_EVAL_SEEDS" "$STUDENT_RATIO_TO" teacher
     fi
 fi
 

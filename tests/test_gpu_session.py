@@ -47,9 +47,11 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     first = load_checkpoint(committed, "cpu", ("update",))["update"]
     committed_bytes = open(committed, "rb").read()
     # both evaluations without the 25 benchmark tosses (26 s each on 2 cores): the student's dry run keeps them
+    # a second toss set, pooled with seed 0's and paired with the committed teacher's own seed-0 report (PRE_EVAL)
     job, copy, log = run_session(tmp_path, TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8", PRE_EVAL="1",
                                  TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}",
-                                 EVAL_EXTRA="--bench-tosses none")
+                                 EVAL_EXTRA="--bench-tosses none", TEACHER_EVAL_SEEDS="1",
+                                 TEACHER_RATIO_TO="results/teacher_pr?")
 
     # the run continued the committed teacher's counters and log, and was slimmed into the private copy
     updates = logged_updates(copy / "runs/teacher/progress.csv")
@@ -62,6 +64,11 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     assert (job / "warp_cache.part.00").stat().st_size > 0
     assert "Success:" in (copy / "results/teacher_train/results.md").read_text()
     assert "benchmark" not in json.load(open(copy / "results/teacher_train/results.json"))  # EVAL_EXTRA reached it
+    # TEACHER_EVAL_SEEDS: seed 1 beside seed 0, pooled (12 throws each); the ratio pairs the sets both policies hold
+    assert json.load(open(copy / "results/teacher_train_seed1/results.json"))["meta"]["seed"] == 1
+    pooled = json.load(open(copy / "results/teacher_train_pooled.json"))
+    assert set(pooled["teacher"]["per_seed"]) == {"0", "1"} and pooled["teacher"]["episodes"] == 24
+    assert pooled["ratio teacher / reference"]["sets"] == 1 and "seed 1: **Success:" in log
     # the committed teacher was evaluated before any training, and its report is in the packed results from then on
     pre, training = log.index("before training: the committed teacher on the protocol"), log.index("teacher training")
     assert pre < training
