@@ -30,8 +30,14 @@ def read_report(path: str) -> dict:
     file = os.path.join(path, "results.json") if os.path.isdir(path) else path
     if not os.path.exists(file):
         raise SystemExit(f"no evaluate.py report at {path!r} (looked for {file})")
-    with open(file) as f:
-        return json.load(f)
+    try:
+        with open(file) as f:
+            report = json.load(f)
+    except (json.JSONDecodeError, UnicodeDecodeError):  # e.g. a shell glob that caught a log file beside the folders
+        raise SystemExit(f"{path!r} is not an evaluate.py report (a folder holding results.json, or that file)") from None
+    if not isinstance(report, dict) or "meta" not in report:
+        raise SystemExit(f"{path!r} is not an evaluate.py report (a folder holding results.json, or that file)")
+    return report
 
 
 def toss_set(report: dict) -> tuple:

@@ -44,6 +44,12 @@ def test_pooling_counts_throws_not_seeds_and_refuses_a_toss_set_twice(tmp_path, 
     assert both["episodes"] == 140 and set(both["per_seed"]) == {"0 (cuda, 512 worlds)", "0 (cpu, 64 worlds)"}
     with pytest.raises(SystemExit, match="no evaluate.py report"):
         pool_seeds.main(["--policy", "p", str(tmp_path / "missing")])
+    # a shell glob such as results/x_seed* also catches the evaluations' logs beside their folders: one clear error
+    (tmp_path / "s0.log").write_text("episodes: 100%|##########| 600/600\n")
+    (tmp_path / "other.json").write_text(json.dumps({"pooled": 0.5}))
+    for stray in ("s0.log", "other.json"):
+        with pytest.raises(SystemExit, match="is not an evaluate.py report"):
+            pool_seeds.main(["--policy", "p", a, str(tmp_path / stray)])
 
 
 def test_ratio_pairs_the_toss_sets_both_policies_were_scored_on(tmp_path, capsys):
