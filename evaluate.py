@@ -1277,14 +1277,6 @@ def main(argv: list[str] | None = None) -> int:
         if value is not None and not 0.0 <= value <= 1.0:
             print(f"error: {flag} must be in [0, 1], got {value!r}", file=sys.stderr)
             return 2
-    try:
-        env_set = parse_env_set(args.env_set)
-        if env_set:
-            from env import CatchEnvCfg
-            CatchEnvCfg(**env_set).validate()
-    except (ValueError, TypeError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     split = "novel" if args.novel else "train"
     out_dir = args.out or os.path.join("results", split)
@@ -1292,6 +1284,11 @@ def main(argv: list[str] | None = None) -> int:
     try:  # before the (slow) env build: a missing or broken checkpoint fails at once
         policy = POLICY_LOADERS[args.policy](args.checkpoint, device)
     except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    try:  # --env-set's fields checked on the evaluation's own config (the checkpoint's settings under them), at once
+        make_env_cfg(args, split, policy=policy).validate()
+    except (ValueError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     bench_tosses = args.bench_tosses

@@ -70,7 +70,6 @@ PROBE_WORLDS=${PROBE_WORLDS:-512}
 PROBE_STEPS=${PROBE_STEPS:-900}
 EVAL_ENVS=${EVAL_ENVS:-512}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
-# TEACHER_EVAL_S: the trained teacher's (seed 0) evaluation time cap in s; default 240, 480 with TEACHER_EVAL_SEEDS
 EVAL_EXTRA=${EVAL_EXTRA:-}  # more evaluate.py flags for every evaluation, e.g. "--bench-tosses none" (no 25 fixed tosses)
 CAPTURE_BENCH=${CAPTURE_BENCH:-1}  # 0: skip stage 2 and train with the captured refresh (stage 8 times both, random actions)
 SOLVER_BENCH=${SOLVER_BENCH:-1}  # 0: skip stage 7
@@ -103,6 +102,7 @@ STUDENT_RATIO_TO=${STUDENT_RATIO_TO:-}
 # reports, e.g. "results/s45_seeds_h200/teacher_u1448_seed*" (the update-1448 teacher; "ratio teacher / reference")
 TEACHER_EVAL_SEEDS=${TEACHER_EVAL_SEEDS:-}
 TEACHER_RATIO_TO=${TEACHER_RATIO_TO:-}
+# TEACHER_EVAL_S: the trained teacher's (seed 0) evaluation time cap in s; 240, or 480 beside TEACHER_EVAL_SEEDS' sets
 if [ -z "${TEACHER_EVAL_S:-}" ] && [ -n "$TEACHER_EVAL_SEEDS" ]; then TEACHER_EVAL_S=480; fi  # the card is shared then
 TEACHER_EVAL_S=${TEACHER_EVAL_S:-240}
 mkdir -p "$JOB"

@@ -34,7 +34,7 @@ def read_report(path: str) -> dict:
         with open(file) as f:
             report = json.load(f)
     except (json.JSONDecodeError, UnicodeDecodeError):  # e.g. a shell glob that caught a log file beside the folders
-        raise SystemExit(f"{path!r} is not an evaluate.py report (a folder holding results.json, or that file)") from None
+        report = None
     if not isinstance(report, dict) or "meta" not in report:
         raise SystemExit(f"{path!r} is not an evaluate.py report (a folder holding results.json, or that file)")
     return report

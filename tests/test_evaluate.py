@@ -313,7 +313,8 @@ def test_checkpoint_loading_and_clear_errors(env, tmp_path, capsys, monkeypatch)
         assert expect in err and "\n" not in err, err
 
 
-def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_it_was_trained_in(env, tmp_path):
+def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_it_was_trained_in(env, tmp_path,
+                                                                                                 monkeypatch):
     agent = ActorCritic(env.obs_dims, env.num_actions, TINY_MODEL)
     from train_teacher import CHECKPOINT_FORMAT
     args = ev.EvalArgs()
@@ -338,6 +339,20 @@ def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_
                                         "config": {"env": {"physics_dt": 0.0025, "substeps": 8}}})
     cfg = ev.make_env_cfg(args, "train", policy=ev.load_teacher(str(tmp_path / "t.pt"), "cpu"))
     assert (cfg.physics_dt, cfg.substeps) == (0.0025, 8) != today
+    # and --env-set is checked on that config: collision every 2nd substep, refused at today's 3.33 ms step, is
+    # allowed at its 2.5 ms (the env build is reached, here replaced by a marker)
+    import env as env_module
+
+    class EnvBuilt(Exception):
+        pass
+
+    def env_built(*args, **kwargs):
+        raise EnvBuilt
+    monkeypatch.setattr(env_module, "CatchEnv", env_built)
+    with pytest.raises(EnvBuilt):
+        ev.main(["--env-set", "collide_every=2", "--device", "cpu", "--bench-tosses", "none",
+                 "--checkpoint", str(tmp_path / "t.pt")])
+    monkeypatch.undo()
     committed = ev.load_teacher(str(Path(__file__).resolve().parents[1] / "checkpoints/teacher.pt"), "cpu")
     saved = committed.env_overrides()
     cfg = ev.make_env_cfg(args, "train", policy=committed)
@@ -550,3 +565,6 @@ def test_env_set_changes_only_the_fields_named_over_the_checkpoints_own(capsys):
                       ("noise_obj_vel=fast", "must be JSON"), ("obs_latency_steps=[9,2]", "low <= high")):
         assert ev.main(["--env-set", bad, "--device", "cpu", "--policy", "still"]) == 2
         assert says in capsys.readouterr().err, bad
+    # the fields are checked together with the checkpoint's own: collision every 2nd substep needs the shorter step
+    assert ev.main(["--env-set", "collide_every=2", "--device", "cpu", "--checkpoint", teacher.path]) == 2
+    assert "speculative-contact gap" in capsys.readouterr().err
