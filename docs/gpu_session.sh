@@ -94,12 +94,14 @@ STUDENT_EVAL=${STUDENT_EVAL:-}  # a student checkpoint to evaluate after the tea
 # (results/student_train_pooled.json): one toss set of 600 moves a rate by several points. Empty: seed 0 alone
 STUDENT_EVAL_SEEDS=${STUDENT_EVAL_SEEDS:-}
 # the teacher's reports on those toss sets (a glob, from the repository root), e.g.
-# "results/s45_seeds_h200/teacher_u1448_seed*" (the committed teacher on GPU seeds 0-15, H200): the pooled JSON then
+# "results/s49_seeds_h200/teacher_u1789_seed*" (the committed teacher on GPU seeds 0-15, H200; the update-1448 one
+# the student learned from: "results/s45_seeds_h200/teacher_u1448_seed*"): the pooled JSON then
 # holds the student's rate as a fraction of the teacher's on the sets both hold ("ratio student / teacher")
 STUDENT_RATIO_TO=${STUDENT_RATIO_TO:-}
 # the same for the trained teacher: toss sets beside seed 0's (started with its evaluation, all at once) into
 # results/teacher_train_seed<S>, pooled into results/teacher_train_pooled.json; TEACHER_RATIO_TO names a reference's
-# reports, e.g. "results/s45_seeds_h200/teacher_u1448_seed*" (the update-1448 teacher; "ratio teacher / reference")
+# reports, e.g. "results/s49_seeds_h200/teacher_u1789_seed*" (the committed update-1789 teacher; "ratio teacher /
+# reference")
 TEACHER_EVAL_SEEDS=${TEACHER_EVAL_SEEDS:-}
 TEACHER_RATIO_TO=${TEACHER_RATIO_TO:-}
 # TEACHER_EVAL_S: the trained teacher's (seed 0) evaluation time cap in s; 240, or 480 beside TEACHER_EVAL_SEEDS' sets
