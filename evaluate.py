@@ -117,6 +117,10 @@ class EvalArgs:
     # a diagnosis: CatchEnvCfg fields set for this evaluation, each KEY=VALUE with VALUE in JSON, e.g. noise_obj_vel=0
     # (the object's velocity observed exactly) or obs_latency_steps=[1,1] (20 ms old observations); () the protocol
     env_set: tuple[str, ...] = ()
+    # a diagnosis: the teacher's or student's hand actions become the closed hand's from the step the object, observed
+    # and carried forward over the latency (as --policy scripted sees it), comes within this many m of the palm
+    # centre, to the episode's end (ClosingHand); None: the protocol (the policy's own hand)
+    close_on_arrival: float | None = None
 
 
 def parse_env_set(items) -> dict:
@@ -336,19 +340,49 @@ class ScriptedCatcher:
         pass
 
     def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
-        o = obs["policy"]
-        lag = env.obs_field(o, "obs_latency_s")  # (N, 1) s
-        rel = env.obs_field(o, "obj_minus_palm") + env.obs_field(o, "obj_vel") * lag \
-            + 0.5 * env.obs_field(o, "gravity") * lag ** 2  # where the object is now, relative to the palm then
-        thrown = env.obs_field(o, "thrown")[:, 0] > 0.5
-        near = (rel.norm(dim=-1) < self.radius) & thrown
         if self.closed is None or self.closed.shape[0] != env.num_envs:
             import scene
-            self.closed = torch.zeros(env.num_envs, dtype=torch.bool, device=o.device)
+            self.closed = torch.zeros(env.num_envs, dtype=torch.bool, device=starts.device)
             self.hand_open, self.hand_closed = env.hand_action_for(scene.HAND_OPEN), env.hand_action_for(scene.HAND_CLOSED)
-        self.closed = (self.closed & ~starts & thrown) | near
-        action = torch.zeros(env.num_envs, env.num_actions, device=o.device)
+        self.closed = closed_since_arrival(self.closed, obs, env, starts, self.radius)
+        action = torch.zeros(env.num_envs, env.num_actions, device=starts.device)
         action[:, 6:] = torch.where(self.closed.unsqueeze(-1), self.hand_closed, self.hand_open)
+        return action
+
+
+def closed_since_arrival(closed: torch.Tensor, obs: dict, env, starts: torch.Tensor, radius: float) -> torch.Tensor:
+    """(N,) bool: the worlds whose object, as the policy observes it (obs["policy"]) carried forward ballistically over
+    the observed latency, has come within radius (m) of the palm centre in this episode (closed: last step's)."""
+    o = obs["policy"]
+    lag = env.obs_field(o, "obs_latency_s")  # (N, 1) s
+    rel = env.obs_field(o, "obj_minus_palm") + env.obs_field(o, "obj_vel") * lag \
+        + 0.5 * env.obs_field(o, "gravity") * lag ** 2  # where the object is now, relative to the palm then
+    thrown = env.obs_field(o, "thrown")[:, 0] > 0.5
+    return (closed & ~starts & thrown) | ((rel.norm(dim=-1) < radius) & thrown)
+
+
+class ClosingHand:
+    """A diagnosis (--close-on-arrival R): the policy drives the arm, and the hand until the object arrives; from the
+    step the object, seen as ScriptedCatcher sees it, comes within R of the palm centre to the episode's end, the
+    hand's actions are the closed hand's. Would closing at the arrival keep the objects a policy's open hand lets
+    slip? The policy still runs every step, its recurrent state too, and sees the hand it did not ask for."""
+
+    def __init__(self, policy, radius: float):
+        self.policy, self.radius = policy, float(radius)
+        self.closed = self.hand_closed = None
+
+    def __getattr__(self, name):  # path, check_env, ...: the wrapped policy's
+        return getattr(self.policy, name)
+
+    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        action = self.policy(obs, env, starts)
+        if self.closed is None or self.closed.shape[0] != env.num_envs:
+            import scene
+            self.closed = torch.zeros(env.num_envs, dtype=torch.bool, device=action.device)
+            self.hand_closed = env.hand_action_for(scene.HAND_CLOSED).to(action.device)
+        self.closed = closed_since_arrival(self.closed, obs, env, starts, self.radius)
+        action = action.clone()
+        action[:, 6:] = torch.where(self.closed.unsqueeze(-1), self.hand_closed, action[:, 6:])
         return action
 
 
@@ -827,7 +861,10 @@ def write_markdown(res: dict, path: str) -> None:
                 f" **The object detected on a render {meta['detect_supersample']}x the image's size per side**"
                 " (`--detect-supersample`).")
              + ("" if not meta.get("env_set") else
-                f" **Environment changed from the protocol's: {', '.join(meta['env_set'])}** (`--env-set`)."),
+                f" **Environment changed from the protocol's: {', '.join(meta['env_set'])}** (`--env-set`).")
+             + ("" if not meta.get("close_on_arrival") else
+                f" **The hand closed from the object's arrival within {meta['close_on_arrival']:g} m of the palm**"
+                " (`--close-on-arrival`)."),
              "",
              f"**Success: {_pct(rate_entry(res['successes'], res['episodes']))}** "
              f"({res['successes']} / {res['episodes']})", ""]
@@ -1273,6 +1310,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --detect-supersample must be odd (1, 3, ...) and is for --policy student (its object "
               f"detection), got {args.detect_supersample!r} with --policy {args.policy}", file=sys.stderr)
         return 2
+    if args.close_on_arrival is not None and not (args.close_on_arrival > 0 and args.policy in ("teacher", "student")):
+        print(f"error: --close-on-arrival is a distance in m (> 0) for --policy teacher or student (--policy scripted "
+              f"closes on the arrival alone), got {args.close_on_arrival!r} with --policy {args.policy}", file=sys.stderr)
+        return 2
     for flag, value in (("--throw-stage", args.throw_stage), ("--overhand-share", args.overhand_share)):
         if value is not None and not 0.0 <= value <= 1.0:
             print(f"error: {flag} must be in [0, 1], got {value!r}", file=sys.stderr)
@@ -1326,6 +1367,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.action_noise > 0:
         policy = NoisyPolicy(policy, args.action_noise, args.seed)
+    if args.close_on_arrival is not None:  # outermost: the closed hand is not noised
+        policy = ClosingHand(policy, args.close_on_arrival)
     if args.video_only:
         print("wrote " + record_video(policy, env, args.video, args.video_worlds, args.video_episodes,
                                       tuple(args.video_size)))
@@ -1339,7 +1382,8 @@ def main(argv: list[str] | None = None) -> int:
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
             "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
-            "detect_supersample": env.cfg.detect_supersample, "env_set": list(args.env_set)}
+            "detect_supersample": env.cfg.detect_supersample, "env_set": list(args.env_set),
+            "close_on_arrival": args.close_on_arrival}
     try:
         res = evaluate(policy, env, args.episodes_per_object, bench_env=bench_env, max_steps=args.max_steps,
                        viewer=live, meta=meta, warmup_episodes=args.warmup_episodes)

@@ -181,6 +181,45 @@ def test_scripted_baseline_catches_the_palm_lobs_from_delayed_observations(env, 
     assert not rec_open["success"][2:].any()  # an open hand lets them go
 
 
+def test_close_on_arrival_closes_a_policys_open_hand_when_the_object_arrives(env, tmp_path, capsys):
+    """--close-on-arrival (a diagnosis): the policy's own actions until the object, as the policy observes it, arrives
+    near the palm; the closed hand from then on. An open hand that lets the palm lobs go then keeps them."""
+    replay_tosses(env, tmp_path)
+    inner = open_hand(env)
+    seen = []
+
+    class Watching:  # the open hand, recording what it asked for and what the wrapper made of it
+        path = "(open hand)"
+
+        def __call__(self, obs, env, starts):
+            a = inner(obs, env, starts)
+            seen.append([a.clone()])
+            return a
+
+    closing = ev.ClosingHand(Watching(), 0.15)
+    assert closing.path == "(open hand)"  # the wrapped policy's attributes
+
+    def recording(obs, env, starts):
+        a = closing(obs, env, starts)
+        seen[-1].append(a)
+        return a
+
+    rec, health = ev.run_tosses(recording, env)
+    assert health["unfinished"] == 0
+    assert ev.classify(rec, env.hold_steps)[2:].tolist() == ["success", "success"]  # the lobs the open hand drops
+    asked = torch.stack([s[0] for s in seen])  # (T, N, A)
+    done = torch.stack([s[1] for s in seen])
+    assert torch.equal(done[:, :, :6], asked[:, :, :6])  # the arm is always the policy's
+    closed_a = env.hand_action_for(scene.HAND_CLOSED)
+    replaced = (done[:, :, 6:] != asked[:, :, 6:]).any(-1)  # (T, N)
+    assert torch.equal(done[:, :, 6:][replaced], closed_a.expand(int(replaced.sum()), -1))  # replaced: closed
+    assert not replaced[0].any()  # nothing has arrived at the first step
+    assert replaced[:, 2:].any(0).all()  # the lobs' worlds closed on the arrival
+    for bad in (["--close-on-arrival", "0"], ["--close-on-arrival", "0.1", "--policy", "scripted"]):
+        assert ev.main(bad + ["--device", "cpu"]) == 2
+        assert "--close-on-arrival is a distance in m" in capsys.readouterr().err
+
+
 def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkeypatch, tmp_path):
     monkeypatch.setattr(env, "arm_home_underhand", torch.tensor(ARM_AWAY))
     monkeypatch.setattr(env, "arm_home_overhand", torch.tensor(ARM_AWAY))
