@@ -351,8 +351,9 @@ class ScriptedCatcher:
 
 
 def closed_since_arrival(closed: torch.Tensor, obs: dict, env, starts: torch.Tensor, radius: float) -> torch.Tensor:
-    """(N,) bool: the worlds whose object, as the policy observes it (obs["policy"]) carried forward ballistically over
-    the observed latency, has come within radius (m) of the palm centre in this episode (closed: last step's)."""
+    """(N,) bool: the worlds whose object, as obs["policy"] shows it (the teacher's noisy, delayed view, a student's
+    env's too) carried forward ballistically over the observed latency, has come within radius (m) of the palm centre
+    in this episode (closed: last step's)."""
     o = obs["policy"]
     lag = env.obs_field(o, "obs_latency_s")  # (N, 1) s
     rel = env.obs_field(o, "obj_minus_palm") + env.obs_field(o, "obj_vel") * lag \
