@@ -323,33 +323,6 @@ def load_still(path: str, device) -> StillPolicy:
     return StillPolicy()  # no checkpoint: --checkpoint is ignored
 
 
-class ScriptedCatcher:
-    """A stronger baseline, from the teacher's own (noisy, delayed) observations: the arm holds its start pose; the
-    hand closes, and stays closed, once the object's observed position, carried forward ballistically over the
-    observed latency, is within `radius` of the palm centre. On slow lobs into the palm-up hand this catches as well
-    as closing on the true, undelayed distance (`python docs/overhand_diagnosis.py --palm-lobs`); a learned policy
-    must beat it."""
-
-    path = "(none: --policy scripted)"
-
-    def __init__(self, radius: float = 0.15):
-        self.radius = radius  # m
-        self.closed = None
-
-    def check_env(self, env) -> None:
-        pass
-
-    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
-        if self.closed is None or self.closed.shape[0] != env.num_envs:
-            import scene
-            self.closed = torch.zeros(env.num_envs, dtype=torch.bool, device=starts.device)
-            self.hand_open, self.hand_closed = env.hand_action_for(scene.HAND_OPEN), env.hand_action_for(scene.HAND_CLOSED)
-        self.closed = closed_since_arrival(self.closed, obs, env, starts, self.radius)
-        action = torch.zeros(env.num_envs, env.num_actions, device=starts.device)
-        action[:, 6:] = torch.where(self.closed.unsqueeze(-1), self.hand_closed, self.hand_open)
-        return action
-
-
 def closed_since_arrival(closed: torch.Tensor, obs: dict, env, starts: torch.Tensor, radius: float) -> torch.Tensor:
     """(N,) bool: the worlds whose object, as obs["policy"] shows it (the teacher's noisy, delayed view, a student's
     env's too) carried forward ballistically over the observed latency, has come within radius (m) of the palm centre
@@ -385,6 +358,36 @@ class ClosingHand:
         action = action.clone()
         action[:, 6:] = torch.where(self.closed.unsqueeze(-1), self.hand_closed, action[:, 6:])
         return action
+
+
+class StillOpenHand:
+    """The arm at its start pose (zero actions), the hand open: ScriptedCatcher's policy until the arrival."""
+
+    def __init__(self):
+        self.action = None
+
+    def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
+        if self.action is None or self.action.shape[0] != env.num_envs:
+            import scene
+            self.action = torch.zeros(env.num_envs, env.num_actions, device=starts.device)
+            self.action[:, 6:] = env.hand_action_for(scene.HAND_OPEN).to(starts.device)
+        return self.action
+
+
+class ScriptedCatcher(ClosingHand):
+    """A stronger baseline, from the teacher's own (noisy, delayed) observations: the arm holds its start pose; the
+    hand closes, and stays closed, once the object's observed position, carried forward ballistically over the
+    observed latency, is within `radius` of the palm centre. On slow lobs into the palm-up hand this catches as well
+    as closing on the true, undelayed distance (`python docs/overhand_diagnosis.py --palm-lobs`); a learned policy
+    must beat it."""
+
+    path = "(none: --policy scripted)"
+
+    def __init__(self, radius: float = 0.15):
+        super().__init__(StillOpenHand(), radius)
+
+    def check_env(self, env) -> None:
+        pass
 
 
 def load_scripted(path: str, device) -> ScriptedCatcher:
