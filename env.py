@@ -20,6 +20,9 @@ friction, gains and gravity needs a solver notification that costs ~32 ms for 81
 H100 whatever the number of worlds changed (docs/benchmarks.md). So worlds that reset wait, parked,
 and every `refresh_every` control steps all waiting worlds get their new object and parameters in
 one notification and are thrown together. The wait is part of the next episode, with zero reward.
+`reset(stagger=True)` (what training uses) holds each world's first throw back a random number of refreshes,
+spread over one episode, so that the first rollouts after a start or a resume hold every phase of an episode, as
+later ones do, rather than every world's flight, then every world's catch, together.
 
 Host syncs inside `step`: one per object refresh (reading which worlds wait, to skip an idle
 refresh), none otherwise.
@@ -447,6 +450,7 @@ class CatchEnv:
         z = lambda *s, dtype=torch.float32: torch.zeros(*s, device=dev, dtype=dtype)  # noqa: E731
         self.episode_step = z(N, dtype=torch.long)
         self.waiting = torch.ones(N, dtype=torch.bool, device=dev)
+        self.throw_holds = z(N, dtype=torch.long)  # refreshes a waiting world still lets pass before its throw
         self._notify_graph, self._notify_flags = None, None  # cfg.capture_refresh: the captured notification
         self.variant = torch.zeros(N, dtype=torch.long, device=dev)
         self.mode = z(N)  # 1 = overhand
@@ -611,7 +615,13 @@ class CatchEnv:
     # ------------------------------------------------------------------------------------------
     # public interface
     # ------------------------------------------------------------------------------------------
-    def reset(self) -> dict:
+    def reset(self, stagger: bool = False) -> dict:
+        """Begin an episode in every world and return the first observation. stagger: hold each world's first throw
+        back by a random number of refreshes, 0 to one episode's worth (ceil(max_episode_steps / refresh_every) - 1;
+        info["held_back"] marks a world until the refresh before its throw), so that episodes end at every phase from
+        the start; off, every world is thrown now."""
+        if stagger and self.toss_list is not None:
+            raise ValueError("reset(stagger=True) with replayed tosses (cfg.toss_file): the tosses are thrown in order")
         if self.toss_list is not None:  # replayed tosses: the same noise and latencies on every replay
             self.gen.manual_seed(self.cfg.seed)
         with self._on_stream():
@@ -625,6 +635,9 @@ class CatchEnv:
             rng = self.gen.get_state()  # the wait's frames draw no randomness of their own: the tosses and noise
             self._observe(fill_history=True)  # after a reset stay those of the runs before this wait was added
             self.gen.set_state(rng)
+            periods = -(-self.max_episode_steps // self.cfg.refresh_every) if stagger else 1
+            self.throw_holds = torch.randint(0, periods, (self.num_envs,), device=self.device, generator=self.gen) \
+                if stagger else torch.zeros_like(self.throw_holds)
             self._refresh(force=True)
             obs = self._observe()  # the launch frame in its slot; what it returns is a latency old: the wait
         self._join()
@@ -879,6 +892,7 @@ class CatchEnv:
         self._begin_wait(done)
         if self.t % self.cfg.refresh_every == 0:
             self._refresh()
+        info["held_back"] = self.throw_holds > 0  # waiting for a first throw after the next refresh (reset(stagger))
         info["curriculum"] = self.curriculum()
         obs = self._observe()
         return obs, reward, done, info
@@ -1053,14 +1067,15 @@ class CatchEnv:
         return start, chosen, axis * rate.unsqueeze(-1), target
 
     def _refresh(self, force: bool = False):
-        """Give every waiting world its object and randomised parameters, then launch its throw."""
+        """Give every waiting world whose throw is not held back (reset(stagger)) its object and randomised
+        parameters, then launch its throw."""
         self._fold_curriculum()
-        waiting = self.waiting
-        if not force and not bool(waiting.any().item()):
+        w = self.waiting & (self.throw_holds == 0)
+        self.throw_holds = (self.throw_holds - self.waiting.long()).clamp_min(0)
+        if not force and not bool(w.any().item()):
             return
         cfg, N, dev, g = self.cfg, self.num_envs, self.device, self.gen
         u = lambda *shape: torch.rand(*shape, device=dev, generator=g)  # noqa: E731
-        w = waiting
         sel = torch.where(w, self.variant_request, torch.full_like(self.variant_request, -1))
         model = self.scene.model
         flags = model.select_body_variants(wp.from_torch(sel, dtype=wp.int32), bodies=self.object_body_index)
@@ -1115,7 +1130,7 @@ class CatchEnv:
         self.qd[:, 22:25] = torch.where(w.unsqueeze(-1), launch_vel, self.qd[:, 22:25])
         self.qd[:, 25:28] = torch.where(w.unsqueeze(-1), self.toss_spin, self.qd[:, 25:28])
         self.episode_step = torch.where(w, torch.zeros_like(self.episode_step), self.episode_step)
-        self.waiting = torch.zeros_like(self.waiting)
+        self.waiting = self.waiting & ~w
         newton.eval_fk(model, self.physics.state_0.joint_q, self.physics.state_0.joint_qd, self.physics.state_0)
 
     def _notify_solver(self, flags: int):

@@ -62,6 +62,10 @@ class TeacherCfg:
     horizon: int | None = None  # rollout steps per world per update (T); None -> 32 on CUDA (LEAP_Hand_Sim), 16 on CPU
     reward_scale: float = 0.01  # rewards are multiplied by this before GAE; rl_games AllegroHand / LEAP_Hand_Sim 0.01
     bootstrap_timeouts: bool = False  # False: the time limit ends the hold phase, a true end. True: add gamma*V there
+    stagger_first_throws: bool = True  # spread the worlds' first throws over one episode at a start or resume
+    #   (env.reset(stagger)): all at once, the first updates finish only failures, then a burst of catches, and the
+    #   rate swings for ~25 updates (GPU, docs/benchmarks.md "A thirteenth resume"); a held-back world's GRU state
+    #   stays zero until its normal wait begins
     # --- PPO ---
     epochs: int = 5  # passes over each rollout; LEAP_Hand_Sim / AllegroHand mini_epochs 5
     num_minibatches: int | None = None  # None -> 8 on CUDA (8192*32/8 = 32768 samples, LEAP/AllegroHand), 2 on CPU
@@ -202,9 +206,9 @@ def agent_obs_keys(agent: ActorCritic, env) -> list[str]:
     return list(dict.fromkeys(keys))
 
 
-def start_cursor(env, agent: ActorCritic) -> dict:
+def start_cursor(env, agent: ActorCritic, stagger: bool = False) -> dict:
     """Where the rollout continues from: current obs, recurrent state, and per-world episode accumulators."""
-    obs = env.reset()
+    obs = env.reset(stagger=True) if stagger else env.reset()
     N, dev = env.num_envs, obs["policy"].device
     return {"obs": obs, "hidden": agent.initial_hidden(N, dev),
             "episode_start": torch.ones(N, dtype=torch.bool, device=dev),
@@ -263,9 +267,10 @@ def collect_rollout(env, agent: ActorCritic, buf: dict, cursor: dict, cfg: Teach
             stats["unconverged"] += info["solver_unconverged"]
         for k, v in info["episode"].items():
             episode_sums[k] = episode_sums.get(k, zero()) + torch.where(done, v.float(), 0.0).sum()
-        ep_return.masked_fill_(done, 0.0)
-        ep_length.masked_fill_(done, 0.0)
-        starts = done.clone()  # the env may reuse its `done` buffer next step
+        # a world whose first throw is held back (env.reset(stagger)) starts afresh at every step until its normal wait
+        starts = done | info["held_back"] if "held_back" in info else done.clone()  # (the env may reuse `done`)
+        ep_return.masked_fill_(starts, 0.0)
+        ep_length.masked_fill_(starts, 0.0)
         if viewer is not None:
             viewer.update(env, done, info)
 
@@ -686,7 +691,7 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
         if rank > 0 and hasattr(env, "gen"):  # the checkpoint holds rank 0's env RNG: the others draw their own
             env.gen.manual_seed(cfg.seed + rank + 7919 * counters["update"])
     buf = make_rollout_buffer(cfg, env, agent)
-    cursor = start_cursor(env, agent)  # episodes restart on resume: physics state is not checkpointed
+    cursor = start_cursor(env, agent, cfg.stagger_first_throws)  # episodes restart on resume: physics is not checkpointed
     if resume is not None:
         # after env.reset(), so the resumed action noise continues the sequence the saved run would have drawn
         if rank == 0 and "rng" in resume:

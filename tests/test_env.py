@@ -454,6 +454,38 @@ def test_the_episodes_reset_begins_are_left_out_of_the_curricula(catch_env):
         env._refresh(force=True)
 
 
+def test_a_staggered_reset_spreads_the_first_throws_over_one_episode(catch_env):
+    """reset(stagger=True), what training starts and resumes with: each world's first throw is held back a random
+    number of refreshes, up to one episode, so episodes end at every phase from the first rollouts on (all thrown
+    together, the first updates finish only failures, then a burst of catches). Until its throw a world waits
+    parked: its episode cannot end and earns nothing. reset() alone still throws every world at once."""
+    env = catch_env
+    saved = env.state_dict()
+    still = torch.zeros(env.num_envs, env.num_actions)
+    obj = env.scene.body["object"]
+    try:
+        env.gen.manual_seed(3)
+        env.reset(stagger=True)
+        first_throw = torch.where(env.waiting, -1, 0)  # control step of each world's first throw
+        assert (first_throw == 0).sum() < env.num_envs, "some worlds are held back"
+        for step in range(1, env.max_episode_steps + env.cfg.refresh_every + 1):
+            waited = env.waiting.clone()
+            _, reward, done, info = env.step(still)
+            first_throw = torch.where(waited & ~env.waiting & (first_throw < 0), step, first_throw)
+            before = first_throw < 0  # not thrown yet
+            assert not done[before].any() and (reward[before] == 0).all(), step
+            assert (env.body_q[before, obj, 2] > 10.0).all(), "a world held back keeps its object parked"
+            assert (before[info["held_back"]]).all(), "held back only until the refresh before its throw"
+        assert (first_throw >= 0).all(), f"not every world thrown within one episode of the reset: {first_throw}"
+        assert (first_throw <= env.max_episode_steps).all(), first_throw
+        assert len(set(first_throw.tolist())) >= 3, f"the first throws are not spread: {first_throw.tolist()}"
+        env.reset()
+        assert not env.waiting.any(), "a plain reset throws every world at once"
+    finally:
+        env.load_state_dict(saved)
+        env.reset()
+
+
 def test_the_overhand_track_can_have_its_own_gate(catch_env, monkeypatch):
     """CatchEnvCfg.overhand_success_threshold replaces the object and throw gates of the overhand track only."""
     env = catch_env

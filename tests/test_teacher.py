@@ -189,6 +189,32 @@ DROP_TASK_OVERRIDES: dict = dict(
     hold_s=0.6, refresh_every=2, noise_start_pose=0.0)
 
 
+def test_a_staggered_start_keeps_held_back_worlds_fresh(tiny_env, tmp_path):
+    """train() starts (and resumes) with the worlds' first throws spread over an episode (stagger_first_throws): a
+    world whose throw is held back starts a new episode at every step, so its GRU state is zero when its normal wait
+    begins, as after any other episode, and its waiting steps stay out of the policy loss."""
+    cfg = small_cfg(tmp_path)
+    assert tt.TeacherCfg().stagger_first_throws
+    agent, _ = tt.make_agent(cfg, tiny_env)
+    assert cfg.horizon == tiny_env.cfg.refresh_every  # so one refresh falls in the rollout
+    for seed in range(200):  # a draw with a world thrown at once and one held back through the whole rollout
+        tiny_env.gen.manual_seed(seed)
+        cursor = tt.start_cursor(tiny_env, agent, stagger=True)
+        held, thrown = tiny_env.throw_holds >= 2, ~tiny_env.waiting  # two refreshes to go: back all through
+        if held.any() and thrown.any():
+            break
+    else:
+        pytest.fail("no draw in 200 seeds held one world back and threw another at once")
+    buf, _, stats = collected(cfg, tiny_env, agent, cursor)
+    assert buf["episode_starts"][:, held].all(), "a held-back world's state is not kept fresh"
+    assert not buf["acted"][:, held].any()
+    for k, h0 in buf["hidden0"].items():  # the state stored at each sequence's start, (chunks, ..., N, H)
+        assert h0[..., held, :].abs().max() == 0, k
+    assert not buf["episode_starts"][1:, thrown].all(), "a thrown world's episode went on"
+    assert buf["acted"][:, thrown].all()
+    tiny_env.reset()  # the other tests' plain start
+
+
 def test_short_training_raises_the_return_on_an_easy_task(tmp_path):
     """About 30k env steps of PPO with the default network on 64 worlds of dropped balls: the mean episode return of
     the last 8 updates clearly beats the first 8 updates' (measured: seed 1 80.2 -> 103.1, success 6.6% -> 22.5%;
@@ -203,7 +229,8 @@ def test_short_training_raises_the_return_on_an_easy_task(tmp_path):
     env = CatchEnv(64, device="cpu", cfg=CatchEnvCfg(seed=1, **DROP_TASK_OVERRIDES))
     cfg = tt.TeacherCfg(name="learn", log_dir=str(tmp_path), device="cpu", num_envs=64, horizon=16, num_minibatches=4,
                         max_minutes=None, max_updates=30, checkpoint_every=1000, bench_every=0, seed=1,
-                        lr=5e-4, lr_schedule="fixed", model=ActorCriticCfg(rnn_segments=False))
+                        lr=5e-4, lr_schedule="fixed", model=ActorCriticCfg(rnn_segments=False),
+                        stagger_first_throws=False)  # the numbers were measured with every world thrown at once
     tt.train(cfg, env=env)
     with open(tmp_path / "learn" / "progress.csv") as f:
         rows = list(csv.DictReader(f))
