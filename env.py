@@ -902,7 +902,10 @@ class CatchEnv:
         Kept as device tensors between refreshes and folded into floats there (no sync per step)."""
         overhand = mode > 0.5
         unlocked = obj < torch.where(overhand, self.mode_objects_unlocked[1], self.mode_objects_unlocked[0])
-        counted, caught = ended & unlocked, success & unlocked
+        # a catch counts only with its episode: the first generation's (left out of `ended`) would otherwise come in
+        # alone, and their synchronised burst after a resume drove the success EMA to 1.44 (GPU, update 1794)
+        counted = ended & unlocked
+        caught = success & counted
         self._cur_n += torch.stack([(counted & ~overhand).sum(), (counted & overhand).sum()])
         self._cur_s += torch.stack([(caught & ~overhand).sum(), (caught & overhand).sum()])
 

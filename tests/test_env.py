@@ -486,6 +486,36 @@ def test_a_staggered_reset_spreads_the_first_throws_over_one_episode(catch_env):
         env.reset()
 
 
+def test_the_curricula_count_a_catch_only_with_its_episode(catch_env, replay, monkeypatch):
+    """The episodes reset() begins are left out of the curricula, and their catches with them: counted without their
+    episodes, the first generation's burst of catches after a resume drove the success EMA past 1 (1.44 on the GPU),
+    where a throw or object stage could advance on it. Slow lobs into the palm and a hand that closes on them catch
+    in the first generation; the curricula's running counts never hold more catches than episodes."""
+    env = catch_env
+    env.cfg.noise_start_pose = 0.0
+    replay(palm_tosses(env))
+    closed_a, open_a = env.hand_action_for(scene.HAND_CLOSED), env.hand_action_for(scene.HAND_OPEN)
+    fold = env._fold_curriculum
+
+    def checked_fold():  # the counts as each refresh folds them into the EMAs
+        assert (env._cur_s <= env._cur_n).all(), (env._cur_s, env._cur_n)
+        fold()
+
+    monkeypatch.setattr(env, "_fold_curriculum", checked_fold)
+    env.reset()
+    first_generation_catches = 0
+    for _ in range(env.max_episode_steps + 2 * env.cfg.refresh_every):
+        palm_pos, _, _, obj_pos, _, _ = env.frames()
+        near = ((obj_pos - palm_pos).norm(dim=-1) < 0.09) & ~env.waiting
+        action = torch.zeros(env.num_envs, env.num_actions)
+        action[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
+        first = env.first_generation.clone()
+        _, _, done, info = env.step(action)
+        first_generation_catches += int((done & info["success"] & first).sum())
+        assert (env._cur_s <= env._cur_n).all(), (env._cur_s, env._cur_n)
+    assert first_generation_catches > 0, "no catch in the first generation: the test saw nothing to leave out"
+
+
 def test_the_overhand_track_can_have_its_own_gate(catch_env, monkeypatch):
     """CatchEnvCfg.overhand_success_threshold replaces the object and throw gates of the overhand track only."""
     env = catch_env
