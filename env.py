@@ -635,9 +635,11 @@ class CatchEnv:
             rng = self.gen.get_state()  # the wait's frames draw no randomness of their own: the tosses and noise
             self._observe(fill_history=True)  # after a reset stay those of the runs before this wait was added
             self.gen.set_state(rng)
-            periods = -(-self.max_episode_steps // self.cfg.refresh_every) if stagger else 1
-            self.throw_holds = torch.randint(0, periods, (self.num_envs,), device=self.device, generator=self.gen) \
-                if stagger else torch.zeros_like(self.throw_holds)
+            if stagger:
+                periods = -(-self.max_episode_steps // self.cfg.refresh_every)
+                self.throw_holds = torch.randint(0, periods, (self.num_envs,), device=self.device, generator=self.gen)
+            else:
+                self.throw_holds.zero_()
             self._refresh(force=True)
             obs = self._observe()  # the launch frame in its slot; what it returns is a latency old: the wait
         self._join()

@@ -208,7 +208,7 @@ def agent_obs_keys(agent: ActorCritic, env) -> list[str]:
 
 def start_cursor(env, agent: ActorCritic, stagger: bool = False) -> dict:
     """Where the rollout continues from: current obs, recurrent state, and per-world episode accumulators."""
-    obs = env.reset(stagger=True) if stagger else env.reset()
+    obs = env.reset(stagger=stagger)
     N, dev = env.num_envs, obs["policy"].device
     return {"obs": obs, "hidden": agent.initial_hidden(N, dev),
             "episode_start": torch.ones(N, dtype=torch.bool, device=dev),

@@ -156,19 +156,21 @@ def test_throws_pass_within_2cm_of_their_target(catch_env, monkeypatch):
     assert len(misses) <= 0.01 * total, f"{len(misses)} of {total} free throws missed their target by > 2 cm: {misses}"
 
 
+def closing_hand(env):
+    """Arm still, hand open, closed in each world whose object (true position) is within 9 cm of the palm centre."""
+    palm_pos, _, _, obj_pos, _, _ = env.frames()
+    near = ((obj_pos - palm_pos).norm(dim=-1) < 0.09) & ~env.waiting
+    a = torch.zeros(env.num_envs, env.num_actions)
+    closed_a, open_a = env.hand_action_for(scene.HAND_CLOSED), env.hand_action_for(scene.HAND_OPEN)
+    a[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
+    return a
+
+
 def test_scripted_closing_hand_catches_and_open_hand_does_not(catch_env, replay):
     env = catch_env
     env.cfg.noise_start_pose = 0.0
     replay(palm_tosses(env))
     open_a = env.hand_action_for(scene.HAND_OPEN)
-    closed_a = env.hand_action_for(scene.HAND_CLOSED)
-
-    def closing(env):
-        palm_pos, _, _, obj_pos, _, _ = env.frames()
-        near = ((obj_pos - palm_pos).norm(dim=-1) < 0.09) & ~env.waiting
-        a = torch.zeros(env.num_envs, env.num_actions)
-        a[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
-        return a
 
     def always_open(env):
         a = torch.zeros(env.num_envs, env.num_actions)
@@ -176,7 +178,7 @@ def test_scripted_closing_hand_catches_and_open_hand_does_not(catch_env, replay)
         return a
 
     env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
-    caught = run_episode(env, closing)
+    caught = run_episode(env, closing_hand)
     assert caught.float().mean() >= 0.75, caught
     env._begin_wait(torch.ones(env.num_envs, dtype=torch.bool))
     dropped = run_episode(env, always_open)
@@ -494,7 +496,6 @@ def test_the_curricula_count_a_catch_only_with_its_episode(catch_env, replay, mo
     env = catch_env
     env.cfg.noise_start_pose = 0.0
     replay(palm_tosses(env))
-    closed_a, open_a = env.hand_action_for(scene.HAND_CLOSED), env.hand_action_for(scene.HAND_OPEN)
     fold = env._fold_curriculum
 
     def checked_fold():  # the counts as each refresh folds them into the EMAs
@@ -505,10 +506,7 @@ def test_the_curricula_count_a_catch_only_with_its_episode(catch_env, replay, mo
     env.reset()
     first_generation_catches = 0
     for _ in range(env.max_episode_steps + 2 * env.cfg.refresh_every):
-        palm_pos, _, _, obj_pos, _, _ = env.frames()
-        near = ((obj_pos - palm_pos).norm(dim=-1) < 0.09) & ~env.waiting
-        action = torch.zeros(env.num_envs, env.num_actions)
-        action[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
+        action = closing_hand(env)
         first = env.first_generation.clone()
         _, _, done, info = env.step(action)
         first_generation_catches += int((done & info["success"] & first).sum())
