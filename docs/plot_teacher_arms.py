@@ -1,0 +1,103 @@
+"""Teacher runs side by side (an A/B of resumes from one checkpoint): training success, lr and KL against updates.
+
+Each run's training success is the share of its finished training episodes caught, pooled over bins of --bin
+updates weighted by the episodes each update finished (a plain mean of per-update rates over-weights updates that
+finish few episodes, such as the first ones after a start). Printed per run: the binned rates, the rate over the last
+--last updates with its episode count, and a least-squares slope of the binned rates in points per 100 updates.
+
+Run from the repository root (CPU, seconds):
+    python docs/plot_teacher_arms.py --from-update 2112 --out docs/teacher_kl_ab.png \
+        "desired_kl 0.008 (committed)=docs/teacher_progress.csv" \
+        "desired_kl 0.016=docs/teacher_progress_s51_kl0016.csv" "desired_kl 0.032=docs/teacher_progress_s51_kl0032.csv"
+"""
+import argparse
+import csv
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+COLUMNS = ("update", "success_rate", "episode/count", "lr", "loss/kl")
+
+
+def read_log(path: str, from_update: int) -> dict[str, list[float]]:
+    """COLUMNS of a train_teacher.py progress.csv, rows after from_update with a success rate."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    missing = set(COLUMNS) - set(rows[0] if rows else {})
+    if missing:
+        raise SystemExit(f"{path}: not a train_teacher.py log (no {', '.join(sorted(missing))} column)")
+    keep = [r for r in rows if int(float(r["update"])) > from_update and r["success_rate"] and r["episode/count"]]
+    if not keep:
+        raise SystemExit(f"{path}: no update after {from_update}")
+    return {k: [float(r[k]) for r in keep] for k in COLUMNS}
+
+
+def binned_success(log: dict[str, list[float]], width: int) -> tuple[list[float], list[float]]:
+    """(mid-bin update, episode-weighted success) for consecutive bins of `width` logged updates."""
+    mids, rates = [], []
+    for start in range(0, len(log["update"]), width):
+        ups, sr, n = (log[k][start:start + width] for k in ("update", "success_rate", "episode/count"))
+        if sum(n) > 0:
+            mids.append(sum(ups) / len(ups))
+            rates.append(sum(s * c for s, c in zip(sr, n)) / sum(n))
+    return mids, rates
+
+
+def slope_per_100(xs: list[float], ys: list[float]) -> float:
+    mx, my = sum(xs) / len(xs), sum(ys) / len(ys)
+    var = sum((x - mx) ** 2 for x in xs)
+    return 100.0 * sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / var if var > 0 else float("nan")
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", metavar="LABEL=CSV", help="a label and a train_teacher.py progress.csv")
+    p.add_argument("--out", required=True, help="the PNG to write")
+    p.add_argument("--from-update", type=int, default=0, help="only the updates after this one (the resume's part)")
+    p.add_argument("--bin", type=int, default=16, help="updates per success bin")
+    p.add_argument("--last", type=int, default=50, help="updates of the closing rate")
+    p.add_argument("--skip", type=int, default=16, help="updates after --from-update left out of the slope (the "
+                   "first episodes of a start are its early failures)")
+    args = p.parse_args(argv)
+    if args.bin < 1 or args.last < 1 or args.skip < 0:
+        p.error("--bin and --last must be >= 1, --skip >= 0")
+    runs = []
+    for spec in args.runs:
+        label, sep, path = spec.partition("=")
+        if not sep or not label or not path:
+            p.error(f"{spec!r}: give LABEL=CSV")
+        if not os.path.isfile(path):
+            p.error(f"no such log: {path}")
+        runs.append((label, read_log(path, args.from_update)))
+
+    fig, (ax_success, ax_lr, ax_kl) = plt.subplots(1, 3, figsize=(15, 4))
+    for label, log in runs:
+        mids, rates = binned_success(log, args.bin)
+        ax_success.plot(mids, [100 * r for r in rates], marker="o", label=label)
+        ax_lr.plot(log["update"], log["lr"], label=label)
+        ax_kl.plot(log["update"], log["loss/kl"], lw=0.8, label=label)
+        tail = slice(-args.last, None)
+        n_last = sum(log["episode/count"][tail])
+        rate_last = sum(s * c for s, c in zip(log["success_rate"][tail], log["episode/count"][tail])) / n_last
+        fit = [(m, r) for m, r in zip(mids, rates) if m > args.from_update + args.skip]
+        slope = slope_per_100([m for m, _ in fit], [100 * r for _, r in fit]) if len(fit) > 1 else float("nan")
+        print(f"{label}: updates {int(log['update'][0])}-{int(log['update'][-1])}; by {args.bin}: "
+              + " ".join(f"{100 * r:.1f}" for r in rates)
+              + f"; last {args.last}: {100 * rate_last:.2f}% of {int(n_last)} episodes; slope {slope:+.2f} points/100 updates")
+    ax_success.set(xlabel="update", ylabel=f"training success, % (episode-weighted, bins of {args.bin})")
+    ax_lr.set(xlabel="update", ylabel="learning rate", yscale="log")
+    ax_kl.set(xlabel="update", ylabel="KL(old || new) per update", yscale="log")
+    for ax in (ax_success, ax_lr, ax_kl):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    fig.savefig(args.out, dpi=110)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
