@@ -80,6 +80,8 @@ class StudentCfg:
     max_updates: int | None = None
     num_envs: int | None = None  # per process; None -> 4096 on CUDA, 4 on CPU; DextrAH uses 256 per GPU at 320x240
     horizon: int = 32  # steps per world per update
+    stagger_first_throws: bool = True  # spread the worlds' first throws over one episode at a start or resume
+    #   (env.reset(stagger), as train_teacher.py does): a held-back world's GRU states stay zero until its normal wait
     seq_len: int = 16  # TBPTT length in steps; rsl_rl distillation gradient_length 15
     epochs: int = 1  # passes over each rollout (DAgger: fresh on-policy data every update)
     num_minibatches: int | None = None  # None -> 4 on CUDA, 1 on CPU
@@ -359,6 +361,18 @@ def make_buffer(cfg: StudentCfg, env, student: StudentPolicy, critic: StudentCri
 
 
 @torch.no_grad()
+def start_cursor(env, student: StudentPolicy, teacher, critic: StudentCritic | None = None,
+                 stagger: bool = False) -> dict:
+    """Where collect() continues from after env.reset(stagger): the first obs and zero recurrent states."""
+    obs = env.reset(stagger=stagger)
+    N, dev = env.num_envs, env.device
+    cursor = {"obs": obs, "h_student": student.initial_hidden(N, dev), "h_teacher": teacher.initial_hidden(N, dev),
+              "starts": torch.ones(N, dtype=torch.bool, device=dev)}
+    if critic is not None:
+        cursor["h_critic"] = critic.initial_hidden(N, dev)
+    return cursor
+
+
 def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: StudentCfg,
             critic: StudentCritic | None = None, drive_prob: float = 0.0) -> tuple[dict, dict]:
     """T steps of all worlds with the student acting; stores its inputs and the teacher's labels, and with a critic
@@ -407,10 +421,12 @@ def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: 
             buf["dones"][t] = done
             if "waiting" in info:
                 buf["acted"][t] = ~info["waiting"]
-            h_c = reset_hidden(h_c, done)
-        h_s = reset_hidden(h_s, done)
-        h_t = reset_hidden(h_t, done)
-        starts = done
+        # a world whose first throw is held back (env.reset(stagger)) starts afresh at every step until its normal wait
+        starts = done | info["held_back"] if "held_back" in info else done
+        if critic is not None:
+            h_c = reset_hidden(h_c, starts)
+        h_s = reset_hidden(h_s, starts)
+        h_t = reset_hidden(h_t, starts)
         succ += (done & info["success"] & ~driven).sum()
         ended += (done & ~driven).sum()
     cursor = {"obs": obs, "h_student": h_s, "h_teacher": h_t, "starts": starts, "teacher_driven": driven}
@@ -667,11 +683,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
 
     T, N, dev = cfg.horizon, cfg.num_envs, env.device
     buf = make_buffer(cfg, env, student, critic)
-    obs = env.reset()
-    cursor = {"obs": obs, "h_student": student.initial_hidden(N, dev),
-              "h_teacher": teacher.initial_hidden(N, dev), "starts": torch.ones(N, dtype=torch.bool, device=dev)}
-    if critic is not None:
-        cursor["h_critic"] = critic.initial_hidden(N, dev)
+    cursor = start_cursor(env, student, teacher, critic, cfg.stagger_first_throws)
     if resume:
         if rank == 0:
             restore_rng_state(resume["rng"])

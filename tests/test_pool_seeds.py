@@ -121,3 +121,25 @@ def test_plot_draws_the_ratio_pairs_and_needs_one(tmp_path, capsys):
     with pytest.raises(SystemExit):
         pool_seeds.main(["--policy", "student", *student, "--plot", str(tmp_path / "none.png")])
     assert "--plot draws the --ratio pairs" in capsys.readouterr().err and not (tmp_path / "none.png").exists()
+
+
+def test_teacher_arms_weigh_each_update_by_the_episodes_it_finished(tmp_path, capsys):
+    """docs/plot_teacher_arms.py: an update that finished 10 episodes, none caught, beside one that finished 990, all
+    caught, is a 99% bin, not the 50% a mean of per-update rates gives; a log without the columns is refused."""
+    import plot_teacher_arms
+    log = tmp_path / "progress.csv"
+    rows = ["update,success_rate,episode/count,lr,loss/kl", "5,0.9,100,1e-4,0.02",  # before --from-update: left out
+            "6,0.0,10,1e-4,0.02", "7,1.0,990,1e-4,0.02", "8,0.5,1000,1e-4,0.02"]
+    log.write_text("\n".join(rows) + "\n")
+    read = plot_teacher_arms.read_log(str(log), from_update=5)
+    mids, rates = plot_teacher_arms.binned_success(read, width=2)
+    assert mids == [6.5, 8.0] and rates == pytest.approx([0.99, 0.5])
+    out = tmp_path / "arms.png"
+    plot_teacher_arms.main(["--from-update", "5", "--bin", "2", "--last", "3", "--skip", "0", "--out", str(out),
+                            f"one arm={log}"])
+    printed = capsys.readouterr().out
+    assert "last 3: 74.50% of 2000 episodes" in printed and out.stat().st_size > 0
+    bad = tmp_path / "student.csv"
+    bad.write_text("update,success_rate,loss/imitation\n1,0.5,1.0\n")
+    with pytest.raises(SystemExit, match="not a train_teacher.py log"):
+        plot_teacher_arms.read_log(str(bad), from_update=0)

@@ -642,6 +642,40 @@ def test_collect_stores_what_the_ppo_term_needs(depth_env_small):
     assert buf["acted"].any() and torch.isfinite(buf["last_value"]).all()
 
 
+def test_a_staggered_start_keeps_held_back_worlds_fresh_for_the_student(depth_env_small):
+    """train() starts (and resumes) with the worlds' first throws spread over an episode, as the teacher's does: a
+    world whose throw is held back starts afresh at every step (stored as an episode start, with zero student,
+    teacher and critic states), and its waiting steps stay out of the PPO term; a world thrown at once runs on."""
+    env = depth_env_small
+    cfg = small_cfg(ppo_coef=0.5)
+    assert ts.StudentCfg().stagger_first_throws
+    teacher = tiny_teacher(env.obs_dims)
+    torch.manual_seed(0)
+    student = StudentPolicy(env.obs_dims, env.num_actions, TINY_STUDENT)
+    critic = ts.StudentCritic(teacher)
+    buf = ts.make_buffer(cfg, env, student, critic)
+    assert cfg.horizon < env.cfg.refresh_every  # one refresh at most falls in the rollout
+    for seed in range(400):  # a draw with one world thrown at once and the other held back through the rollout
+        env.gen.manual_seed(seed)
+        cursor = ts.start_cursor(env, student, teacher, critic, stagger=True)
+        held, thrown = env.throw_holds >= 2, ~env.waiting
+        if held.any() and thrown.any():
+            break
+    else:
+        pytest.fail("no draw in 400 seeds held one world back and threw the other at once")
+    cursor = ts.collect(env, student, teacher, buf, cursor, cfg, critic)[0]
+    assert buf["starts"][:, held].all(), "a held-back world's state is not kept fresh"
+    assert not buf["acted"][:, held].any()
+    for name in ("h_student", "h_teacher", "h_critic"):
+        state = cursor[name]
+        for h in (state.values() if isinstance(state, dict) else [state]):
+            assert h[..., held, :].abs().max() == 0, name
+    assert buf["h0"][..., held, :].abs().max() == 0
+    assert not buf["starts"][1:, thrown].any(), "a thrown world's episode did not go on"
+    assert buf["acted"][:, thrown].all()
+    env.reset()  # the other tests' plain start
+
+
 def test_update_after_a_ppo_checkpoint_equals_the_uninterrupted_update(depth_env_small, tmp_path):
     """Compared on a STORED rollout, as the teacher's resume test: the resumed run restarts its episodes and CPU
     physics need not be bit-deterministic; the update is. What it reads must all come from the checkpoint: student,
