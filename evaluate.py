@@ -204,9 +204,10 @@ class RecurrentPolicy:
     """Deterministic actions (the Gaussian means) of an ActorCritic; the GRU/LSTM state of a world is zeroed at the
     first observation of each of its episodes."""
 
-    def __init__(self, agent: ActorCritic, path: str = "", trained_env: dict | None = None):
+    def __init__(self, agent: ActorCritic, path: str = "", trained_env: dict | None = None, update: int | None = None):
         self.agent = agent.eval()
         self.path = path
+        self.update = update  # the PPO update the checkpoint was saved at (None: not saved), named in the report
         self.hidden = None
         self.trained_env = trained_env or {}  # the CatchEnvCfg the checkpoint's run used ({}: unknown)
 
@@ -251,16 +252,19 @@ def load_teacher(path: str, device) -> RecurrentPolicy:
                               "--checkpoint runs/teacher_v1/best.pt")
     from env import saved_env_cfg
     agent, payload = load_policy(path, "cpu", "teacher")
-    return RecurrentPolicy(agent.to(device), path, saved_env_cfg(payload.get("config", {}).get("env")))
+    return RecurrentPolicy(agent.to(device), path, saved_env_cfg(payload.get("config", {}).get("env")),
+                           payload.get("update"))
 
 
 class StudentRecurrentPolicy:
     """The depth student (models.StudentPolicy): action means from obs["depth"] and obs["proprio"], its GRU state
     zeroed at the first observation of each episode."""
 
-    def __init__(self, student, path: str = "", trained_env: dict | None = None, trained_cfg: dict | None = None):
+    def __init__(self, student, path: str = "", trained_env: dict | None = None, trained_cfg: dict | None = None,
+                 update: int | None = None):
         self.student = student.eval()
         self.path = path
+        self.update = update  # the update the checkpoint was saved at (None: not saved), named in the report
         self.hidden = None
         self.trained_env = trained_env or {}  # the CatchEnvCfg the checkpoint's run used ({}: unknown)
         self.trained_cfg = trained_cfg or {}  # the StudentCfg of that run, as saved ({}: unknown)
@@ -303,7 +307,7 @@ def load_student(path: str, device) -> StudentRecurrentPolicy:
     from env import saved_env_cfg
     student, payload = load_policy(path, "cpu", "student")
     return StudentRecurrentPolicy(student.to(device), path, saved_env_cfg(payload.get("env_cfg")),
-                                  payload.get("config"))
+                                  payload.get("config"), payload.get("update"))
 
 
 class StillPolicy:
@@ -847,10 +851,11 @@ def write_markdown(res: dict, path: str) -> None:
 
     meta = res["meta"]
     protocol_share = CatchEnvCfg.overhand_share
+    at_update = f", update {meta['checkpoint_update']}" if meta.get("checkpoint_update") is not None else ""
     lines = [f"# Catching evaluation: {meta['split']} objects", "",
              f"`{meta['command']}` · device: {meta['device_name']} · {meta['date']} · git {meta['git_commit'][:10]}",
              "",
-             f"Checkpoint `{meta['checkpoint']}` ({meta['policy']}), seed {meta['seed']}, {meta['num_envs']} worlds, "
+             f"Checkpoint `{meta['checkpoint']}` ({meta['policy']}{at_update}), seed {meta['seed']}, {meta['num_envs']} worlds, "
              f"{res['episodes']} episodes ({meta['episodes_per_object']} per object), {meta['env_steps']} env steps, "
              f"{meta['wall_s']:.0f} s. Rates: Wilson 95% intervals in brackets."
              + ("" if meta.get("throw_stage", 1.0) >= 1.0 else
@@ -1384,7 +1389,8 @@ def main(argv: list[str] | None = None) -> int:
                              record=args.record)
     meta = {"command": shlex.join(["python", "evaluate.py"] + argv), "device": device,
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
-            "git_commit": _git_commit(), "checkpoint": policy.path, "policy": args.policy, "seed": args.seed,
+            "git_commit": _git_commit(), "checkpoint": policy.path, "checkpoint_update": getattr(policy, "update", None),
+            "policy": args.policy, "seed": args.seed,
             "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
             "detect_supersample": env.cfg.detect_supersample, "env_set": list(args.env_set),
             "close_on_arrival": args.close_on_arrival}

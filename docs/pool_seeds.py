@@ -48,6 +48,13 @@ def toss_set(report: dict) -> tuple:
             str(meta.get("device", "")).split(":")[0])
 
 
+def checkpoint_name(meta: dict) -> str:
+    """The report's checkpoint path, with the update it was saved at where the report names it (two updates saved
+    at one path are two policies)."""
+    update = meta.get("checkpoint_update")
+    return str(meta.get("checkpoint")) + (f" (update {update})" if update is not None else "")
+
+
 def set_name(toss: tuple) -> str:
     seed, worlds, _, device = toss
     return f"{seed} ({device}, {worlds} worlds)"
@@ -97,7 +104,7 @@ def pool(reports: list[dict]) -> dict:
             "pooled": total["rate"], "ci95": total["ci95"], "successes": total["successes"],
             "episodes": total["episodes"],
             **{key: pooled_split(key) for key in SPLITS},
-            "checkpoints": sorted({str(r["meta"].get("checkpoint")) for r in reports}),
+            "checkpoints": sorted({checkpoint_name(r["meta"]) for r in reports}),
             "devices": sorted({str(r["meta"].get("device_name")) for r in reports})}
 
 

@@ -460,8 +460,11 @@ def test_video_of_two_worlds(env, tmp_path):
 
 
 def test_cli_is_deterministic_given_the_seed(manifest, ev_env, tmp_path):
+    """Two runs at one seed give the same report; the report names the update its checkpoint was saved at."""
     ckpt = tmp_path / "tiny.pt"
     tiny_checkpoint(ev_env, ckpt)
+    payload = torch.load(ckpt, map_location="cpu", weights_only=False)
+    save_checkpoint(ckpt, {**payload, "update": 7})
     out = []
     for run in ("a", "b"):
         argv = ["--checkpoint", str(ckpt), "--manifest", manifest, "--num-envs", "2", "--episodes-per-object", "1",
@@ -474,6 +477,7 @@ def test_cli_is_deterministic_given_the_seed(manifest, ev_env, tmp_path):
     assert a == b
     assert a["meta"]["num_envs"] == 2 and a["meta"]["device_name"].startswith("CPU")
     assert a["episodes"] >= 2 and a["success_rate"] is not None
+    assert a["meta"]["checkpoint_update"] == 7 and "(teacher, update 7)" in (tmp_path / "a" / "results.md").read_text()
 
 
 def evaluate_tiny(ev_env, manifest, tmp_path, capsys, flag: str, bad: str, good: str) -> dict:

@@ -123,6 +123,21 @@ def test_plot_draws_the_ratio_pairs_and_needs_one(tmp_path, capsys):
     assert "--plot draws the --ratio pairs" in capsys.readouterr().err and not (tmp_path / "none.png").exists()
 
 
+def test_the_pooled_checkpoints_name_the_update_each_report_was_scored_at(tmp_path):
+    """Two evaluations of checkpoints/teacher.pt made at different updates are two policies: the pooled row lists
+    both, so a pool that mixed them shows it."""
+    a, b = report(tmp_path, "s0", 0, (30, 60), (10, 40)), report(tmp_path, "s1", 1, (30, 60), (10, 40))
+    for folder, update in ((a, 2112), (b, 2238)):
+        path = os.path.join(folder, "results.json")
+        data = json.loads(open(path).read())
+        data["meta"]["checkpoint_update"] = update
+        open(path, "w").write(json.dumps(data))
+    row = pool_seeds.main(["--policy", "p", a, b])["p"]
+    assert row["checkpoints"] == ["c.pt (update 2112)", "c.pt (update 2238)"]
+    old = report(tmp_path, "s2", 2, (30, 60), (10, 40))  # a report from before the key: the path alone
+    assert pool_seeds.main(["--policy", "p", old])["p"]["checkpoints"] == ["c.pt"]
+
+
 def test_teacher_arms_weigh_each_update_by_the_episodes_it_finished(tmp_path, capsys):
     """docs/plot_teacher_arms.py: an update that finished 10 episodes, none caught, beside one that finished 990, all
     caught, is a 99% bin, not the 50% a mean of per-update rates gives; a log without the columns is refused."""
