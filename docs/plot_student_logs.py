@@ -39,6 +39,30 @@ def smooth(values: list[float], window: int) -> list[float]:
     return out
 
 
+def label_csv_pairs(parser: argparse.ArgumentParser, specs: list[str]) -> list[tuple[str, str]]:
+    """LABEL=CSV arguments -> (label, path) pairs; a malformed one or a missing file is a parser error."""
+    pairs = []
+    for spec in specs:
+        label, sep, path = spec.partition("=")
+        if not sep or not label or not path:
+            parser.error(f"{spec!r}: give LABEL=CSV")
+        if not os.path.isfile(path):
+            parser.error(f"no such log: {path}")
+        pairs.append((label, path))
+    return pairs
+
+
+def save_figure(fig, axes, out: str) -> None:
+    """Grid and legend on every panel, then the PNG (its folder made)."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", metavar="LABEL=CSV", help="a label and a train_student.py progress.csv")
@@ -47,12 +71,7 @@ def main(argv=None) -> None:
     p.add_argument("--from-update", type=int, default=0, help="plot only the updates after this one (a resume's part)")
     args = p.parse_args(argv)
     runs = []
-    for spec in args.runs:
-        label, sep, path = spec.partition("=")
-        if not sep or not label or not path:
-            p.error(f"{spec!r}: give LABEL=CSV")
-        if not os.path.isfile(path):
-            p.error(f"no such log: {path}")
+    for label, path in label_csv_pairs(p, args.runs):
         log = read_log(path)
         keep = [i for i, u in enumerate(log["update"]) if u > args.from_update]
         if not keep:
@@ -67,13 +86,7 @@ def main(argv=None) -> None:
         ax_imitation.plot(log["update"], log["loss/imitation"], label=label)
     ax_success.set(xlabel="update", ylabel=f"training success (mean of {args.window} updates)")
     ax_imitation.set(xlabel="update", ylabel="imitation loss", yscale="log")
-    for ax in (ax_success, ax_imitation):
-        ax.grid(alpha=0.3)
-        ax.legend()
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
+    save_figure(fig, (ax_success, ax_imitation), args.out)
 
 
 if __name__ == "__main__":

@@ -12,12 +12,13 @@ Run from the repository root (CPU, seconds):
 """
 import argparse
 import csv
-import os
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from plot_student_logs import label_csv_pairs, save_figure  # noqa: E402 (docs/ is the script's folder)
 
 COLUMNS = ("update", "success_rate", "episode/count", "lr", "loss/kl")
 
@@ -64,14 +65,7 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     if args.bin < 1 or args.last < 1 or args.skip < 0:
         p.error("--bin and --last must be >= 1, --skip >= 0")
-    runs = []
-    for spec in args.runs:
-        label, sep, path = spec.partition("=")
-        if not sep or not label or not path:
-            p.error(f"{spec!r}: give LABEL=CSV")
-        if not os.path.isfile(path):
-            p.error(f"no such log: {path}")
-        runs.append((label, read_log(path, args.from_update)))
+    runs = [(label, read_log(path, args.from_update)) for label, path in label_csv_pairs(p, args.runs)]
 
     fig, (ax_success, ax_lr, ax_kl) = plt.subplots(1, 3, figsize=(15, 4))
     for label, log in runs:
@@ -90,13 +84,7 @@ def main(argv=None) -> None:
     ax_success.set(xlabel="update", ylabel=f"training success, % (episode-weighted, bins of {args.bin})")
     ax_lr.set(xlabel="update", ylabel="learning rate", yscale="log")
     ax_kl.set(xlabel="update", ylabel="KL(old || new) per update", yscale="log")
-    for ax in (ax_success, ax_lr, ax_kl):
-        ax.grid(alpha=0.3)
-        ax.legend()
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
+    save_figure(fig, (ax_success, ax_lr, ax_kl), args.out)
 
 
 if __name__ == "__main__":
