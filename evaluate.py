@@ -855,7 +855,8 @@ def write_markdown(res: dict, path: str) -> None:
     lines = [f"# Catching evaluation: {meta['split']} objects", "",
              f"`{meta['command']}` · device: {meta['device_name']} · {meta['date']} · git {meta['git_commit'][:10]}",
              "",
-             f"Checkpoint `{meta['checkpoint']}` ({meta['policy']}{at_update}), seed {meta['seed']}, {meta['num_envs']} worlds, "
+             f"Checkpoint `{meta['checkpoint']}` ({meta['policy']}{at_update}), seed {meta['seed']}, "
+             f"{meta['num_envs']} worlds, "
              f"{res['episodes']} episodes ({meta['episodes_per_object']} per object), {meta['env_steps']} env steps, "
              f"{meta['wall_s']:.0f} s. Rates: Wilson 95% intervals in brackets."
              + ("" if meta.get("throw_stage", 1.0) >= 1.0 else
@@ -1389,8 +1390,8 @@ def main(argv: list[str] | None = None) -> int:
                              record=args.record)
     meta = {"command": shlex.join(["python", "evaluate.py"] + argv), "device": device,
             "device_name": device_name(device), "date": datetime.datetime.now().isoformat(timespec="seconds"),
-            "git_commit": _git_commit(), "checkpoint": policy.path, "checkpoint_update": getattr(policy, "update", None),
-            "policy": args.policy, "seed": args.seed,
+            "git_commit": _git_commit(), "checkpoint": policy.path,
+            "checkpoint_update": getattr(policy, "update", None), "policy": args.policy, "seed": args.seed,
             "manifest": args.manifest or "assets/objects/manifest.json", "action_noise": args.action_noise,
             "detect_supersample": env.cfg.detect_supersample, "env_set": list(args.env_set),
             "close_on_arrival": args.close_on_arrival}

@@ -360,7 +360,6 @@ def make_buffer(cfg: StudentCfg, env, student: StudentPolicy, critic: StudentCri
     return buf
 
 
-@torch.no_grad()
 def start_cursor(env, student: StudentPolicy, teacher, critic: StudentCritic | None = None,
                  stagger: bool = False) -> dict:
     """Where collect() continues from after env.reset(stagger): the first obs and zero recurrent states."""
@@ -373,6 +372,7 @@ def start_cursor(env, student: StudentPolicy, teacher, critic: StudentCritic | N
     return cursor
 
 
+@torch.no_grad()
 def collect(env, student: StudentPolicy, teacher, buf: dict, cursor: dict, cfg: StudentCfg,
             critic: StudentCritic | None = None, drive_prob: float = 0.0) -> tuple[dict, dict]:
     """T steps of all worlds with the student acting; stores its inputs and the teacher's labels, and with a critic

@@ -80,7 +80,8 @@ def main(argv=None) -> None:
         slope = slope_per_100([m for m, _ in fit], [100 * r for _, r in fit]) if len(fit) > 1 else float("nan")
         print(f"{label}: updates {int(log['update'][0])}-{int(log['update'][-1])}; by {args.bin}: "
               + " ".join(f"{100 * r:.1f}" for r in rates)
-              + f"; last {args.last}: {100 * rate_last:.2f}% of {int(n_last)} episodes; slope {slope:+.2f} points/100 updates")
+              + f"; last {args.last}: {100 * rate_last:.2f}% of {int(n_last)} episodes; "
+              f"slope {slope:+.2f} points/100 updates")
     ax_success.set(xlabel="update", ylabel=f"training success, % (episode-weighted, bins of {args.bin})")
     ax_lr.set(xlabel="update", ylabel="learning rate", yscale="log")
     ax_kl.set(xlabel="update", ylabel="KL(old || new) per update", yscale="log")
