@@ -640,6 +640,10 @@ def test_collect_stores_what_the_ppo_term_needs(depth_env_small):
     assert not torch.equal(buf["actions"], buf["actions"].clamp(-0.3, 0.3))  # noisy, unclipped samples stored
     assert torch.isfinite(buf["rewards"]).all() and buf["rewards"].abs().sum() > 0
     assert buf["acted"].any() and torch.isfinite(buf["last_value"]).all()
+    # the rollout is data: no autograd history reaches the update through the buffer (collect runs under no_grad)
+    stored = [v for v in buf.values() if torch.is_tensor(v)] + [v for d in buf.values() if isinstance(d, dict)
+                                                                for v in d.values()]
+    assert stored and not any(v.requires_grad for v in stored)
 
 
 def test_a_staggered_start_keeps_held_back_worlds_fresh_for_the_student(depth_env_small):
