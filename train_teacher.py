@@ -81,7 +81,9 @@ class TeacherCfg:
     max_grad_norm: float = 1.0  # global gradient-norm clip; rl_games grad_norm 1, rsl_rl 1
     lr: float = 5e-4  # initial Adam lr; rl_games AllegroHand 5e-4. A resume continues the checkpoint's own (adapted) lr
     lr_schedule: str = "adaptive"  # "adaptive": KL-driven (rl_games AdaptiveScheduler) | "fixed"
-    desired_kl: float = 0.016  # target KL(old||new) per update epoch; rl_games kl_threshold 0.016
+    desired_kl: float = 0.016  # target KL(old||new) per epoch; rl_games kl_threshold 0.016 (0.008 did better late on)
+    #   resumed from update 2112, 0.008 rose 2.1 points of training success per 100 updates, 0.016 0.8, 0.032 0.1
+    #   (docs/benchmarks.md "A fourteenth resume")
     lr_factor: float = 1.5  # lr /= this when KL > 2*desired_kl, *= this when KL < desired_kl/2; rl_games 1.5
     lr_min: float = 1e-6  # rl_games AdaptiveScheduler min_lr
     lr_max: float = 1e-2  # rl_games AdaptiveScheduler max_lr
