@@ -681,7 +681,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
             env.gen.manual_seed(cfg.seed + rank + 7919 * counters["update"])
     teacher_std = torch.exp(teacher._log_std()).detach()  # state-independent sigma of the teacher, (A,)
 
-    T, N, dev = cfg.horizon, cfg.num_envs, env.device
+    T, N = cfg.horizon, cfg.num_envs
     buf = make_buffer(cfg, env, student, critic)
     cursor = start_cursor(env, student, teacher, critic, cfg.stagger_first_throws)
     if resume:
