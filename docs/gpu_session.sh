@@ -17,8 +17,11 @@
 # soon after the first checkpoint (~60 s past the first update), and none longer than ~90 s.
 # But a machine with no call in flight goes back after its idle release (status's idle_release_s, 30 s in the
 # thirty-ninth session): that session lost two students ~90 s in, between two polls. Keep a call in flight instead:
-# start the background run and wait inside the same call (e.g. `sleep 560` before copying files to $OUT, the call's
-# limit is 600 s), then the next call at once, waiting in a loop for what it needs.
+# start the background run and wait inside the same call, then the next call at once, waiting in a loop for what it
+# needs. But a call that is taken back returns nothing of its $OUT: the fifty-second session's 555-s poll was, about
+# 8 minutes in, and every update after the checkpoint the call before it had brought back was lost (and 470
+# device-seconds). So make each call short, ~120-180 s (a warm call costs ~3 s more), each copying the run's latest
+# checkpoint.pt and progress.csv to $OUT.
 # A poll that waits for the teacher's evaluation must wait for a report newer than $JOB/.teacher_done (e.g. `find
 # results/teacher_train/results.md -newer $JOB/.teacher_done`): the tracked tree already holds an older one there.
 # After a machine is taken back, resume on the next one from the last checkpoint a poll brought back, carried in as a
@@ -37,9 +40,10 @@
 #         NOVEL_EVAL=0 setsid nohup bash docs/gpu_session.sh > /tmp/jobA.out 2>&1 &
 # then compare their logs with docs/plot_teacher_arms.py and their toss sets with docs/pool_seeds.py --ratio.
 # The packages travel in parts (../shared/gpu/README.md), each call carrying the working tree too (64 MiB in all): the
-# tree is 37.6 MiB since the fifty-first session, so make the parts 22 MiB (`PART_MB=22 ../shared/gpu/make-bundle`,
-# or re-split bigger ones: `cat part.* | split -b 22M -d -a 1 - piece.`; the SHA256 is unchanged), one per call, and
-# carry the kernel cache and a run folder to resume in the call that starts the session.
+# tracked tree is 42 MiB (44.0 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-first session, so make
+# the parts 19 MiB (`PART_MB=19 ../shared/gpu/make-bundle`, or re-split bigger ones: `cat part.* | split -b 19M -d -a 1
+# - piece.`, six pieces; the SHA256 is unchanged), one per call, and carry the kernel cache and a run folder to resume
+# in the call that starts the session.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh

@@ -6,7 +6,7 @@ finish few episodes, such as the first ones after a start). Printed per run: the
 --last updates with its episode count, and a least-squares slope of the binned rates in points per 100 updates.
 
 Run from the repository root (CPU, seconds):
-    python docs/plot_teacher_arms.py --from-update 2112 --out docs/teacher_kl_ab.png \
+    python docs/plot_teacher_arms.py --from-update 2112 --to-update 2238 --out docs/teacher_kl_ab.png \
         "desired_kl 0.008 (committed)=docs/teacher_progress.csv" \
         "desired_kl 0.016=docs/teacher_progress_s51_kl0016.csv" "desired_kl 0.032=docs/teacher_progress_s51_kl0032.csv"
 """
@@ -23,16 +23,18 @@ from plot_student_logs import label_csv_pairs, save_figure  # noqa: E402 (docs/ 
 COLUMNS = ("update", "success_rate", "episode/count", "lr", "loss/kl")
 
 
-def read_log(path: str, from_update: int) -> dict[str, list[float]]:
-    """COLUMNS of a train_teacher.py progress.csv, rows after from_update with a success rate."""
+def read_log(path: str, from_update: int, to_update: int | None = None) -> dict[str, list[float]]:
+    """COLUMNS of a train_teacher.py progress.csv, rows after from_update (up to to_update) with a success rate."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     missing = set(COLUMNS) - set(rows[0] if rows else {})
     if missing:
         raise SystemExit(f"{path}: not a train_teacher.py log (no {', '.join(sorted(missing))} column)")
-    keep = [r for r in rows if int(float(r["update"])) > from_update and r["success_rate"] and r["episode/count"]]
+    last = float("inf") if to_update is None else to_update
+    keep = [r for r in rows
+            if from_update < int(float(r["update"])) <= last and r["success_rate"] and r["episode/count"]]
     if not keep:
-        raise SystemExit(f"{path}: no update after {from_update}")
+        raise SystemExit(f"{path}: no update after {from_update}" + (f" up to {to_update}" if to_update else ""))
     return {k: [float(r[k]) for r in keep] for k in COLUMNS}
 
 
@@ -58,6 +60,8 @@ def main(argv=None) -> None:
     p.add_argument("runs", nargs="+", metavar="LABEL=CSV", help="a label and a train_teacher.py progress.csv")
     p.add_argument("--out", required=True, help="the PNG to write")
     p.add_argument("--from-update", type=int, default=0, help="only the updates after this one (the resume's part)")
+    p.add_argument("--to-update", type=int, default=None, help="only the updates up to this one (a log that runs on "
+                   "past the part compared: a later resume of the same run folder)")
     p.add_argument("--bin", type=int, default=16, help="updates per success bin")
     p.add_argument("--last", type=int, default=50, help="updates of the closing rate")
     p.add_argument("--skip", type=int, default=16, help="updates after --from-update left out of the slope (the "
@@ -65,7 +69,7 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     if args.bin < 1 or args.last < 1 or args.skip < 0:
         p.error("--bin and --last must be >= 1, --skip >= 0")
-    runs = [(label, read_log(path, args.from_update)) for label, path in label_csv_pairs(p, args.runs)]
+    runs = [(label, read_log(path, args.from_update, args.to_update)) for label, path in label_csv_pairs(p, args.runs)]
 
     fig, (ax_success, ax_lr, ax_kl) = plt.subplots(1, 3, figsize=(15, 4))
     for label, log in runs:

@@ -149,6 +149,7 @@ def test_teacher_arms_weigh_each_update_by_the_episodes_it_finished(tmp_path, ca
     read = plot_teacher_arms.read_log(str(log), from_update=5)
     mids, rates = plot_teacher_arms.binned_success(read, width=2)
     assert mids == [6.5, 8.0] and rates == pytest.approx([0.99, 0.5])
+    assert plot_teacher_arms.read_log(str(log), from_update=5, to_update=7)["update"] == [6.0, 7.0]  # (a later resume)
     out = tmp_path / "arms.png"
     plot_teacher_arms.main(["--from-update", "5", "--bin", "2", "--last", "3", "--skip", "0", "--out", str(out),
                             f"one arm={log}"])
