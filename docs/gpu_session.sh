@@ -21,7 +21,8 @@
 # needs. But a call that is taken back returns nothing of its $OUT: the fifty-second session's 555-s poll was, about
 # 8 minutes in, and every update after the checkpoint the call before it had brought back was lost (and 470
 # device-seconds). So make each call short, ~120-180 s (a warm call costs ~3 s more), each copying the run's latest
-# checkpoint.pt and progress.csv to $OUT.
+# checkpoint.pt and progress.csv to $OUT: `JOBS="$JOB:$COPY_TO" POLL_S=150 bash docs/gpu_poll.sh` does that (the
+# checkpoint only when it changed since the last poll), and prints "all done" once every run's stage is.
 # A poll that waits for the teacher's evaluation must wait for a report newer than $JOB/.teacher_done (e.g. `find
 # results/teacher_train/results.md -newer $JOB/.teacher_done`): the tracked tree already holds an older one there.
 # After a machine is taken back, resume on the next one from the last checkpoint a poll brought back, carried in as a
