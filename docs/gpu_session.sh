@@ -35,7 +35,8 @@
 # and poll both: each run's files are under its COPY_TO (runs/student/), its log under its JOB.
 # Teacher resumes share a card the same way (the fifty-first session's A/B of --desired-kl: three 8192-world resumes of
 # one run folder, 31,500 env-steps/s each, 94,600 together against 87,294 for one alone, 77.9 GB together: an H200;
-# two should fit an H100, untried; one alone used 31,379 MiB in the fifty-second session), each with its own JOB, COPY_TO and TEACHER_EXTRA, the same TEACHER_RESUME, e.g.
+# two should fit an H100, untried; one alone used 31,379 MiB in the fifty-second session), each with its own JOB,
+# COPY_TO and TEACHER_EXTRA, the same TEACHER_RESUME, e.g.
 #     JOB=/tmp/jobA COPY_TO=/tmp/repoA TEACHER_RESUME=runs/teacher_s52 TEACHER_MIN=20 TEACHER_EXTRA="--desired-kl 0.004" \
 #         TEACHER_EVAL_SEEDS="$(seq -s ' ' 1 7)" UPDATE_BENCH=0 CAPTURE_BENCH=0 PLAIN_BENCH=0 SOLVER_BENCH=0 VIDEO=0 \
 #         NOVEL_EVAL=0 setsid nohup bash docs/gpu_session.sh > /tmp/jobA.out 2>&1 &

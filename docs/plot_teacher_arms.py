@@ -34,7 +34,8 @@ def read_log(path: str, from_update: int, to_update: int | None = None) -> dict[
     keep = [r for r in rows
             if from_update < int(float(r["update"])) <= last and r["success_rate"] and r["episode/count"]]
     if not keep:
-        raise SystemExit(f"{path}: no update after {from_update}" + (f" up to {to_update}" if to_update else ""))
+        upto = f" up to {to_update}" if to_update is not None else ""
+        raise SystemExit(f"{path}: no update after {from_update}{upto}")
     return {k: [float(r[k]) for r in keep] for k in COLUMNS}
 
 
