@@ -100,6 +100,12 @@ class CatchEnvCfg:
     spin_deg_s: tuple[float, ...] = (0.0, 40.0)  # deg/s about a random axis (paper)
     max_apex: float = 2.5  # m, highest point of a throw (ours: keeps lobs indoors and inside max_range)
     toss_file: str | None = None  # JSON list of tosses to replay world by world (assets/benchmark_tosses.json)
+    # 0: each episode's throw and randomised physics are drawn when its world frees up, from the env's one stream, so
+    # two policies at one seed meet different throws. M > 0 (evaluation, curricula off): the first M throws launched,
+    # over all worlds, are drawn up front from the seed, each with its episode's randomised parameters, and the n-th
+    # launch takes row n (n mod M past the end): any policy at one seed meets the same n-th throw (evaluate.py
+    # --paired-tosses). Observation noise and the physics itself still differ
+    toss_table: int = 0
     overhand_share: float = 0.5  # share of overhand throws; the rest underhand (palm-up start)
     overhand_pose: str = "palm_forward"  # overhand start: "palm_forward" (palm toward the thrower, fingers up) or
     #   "palm_down" (issue 3's wording; 0.0% of overhand throws caught after 94 M steps, docs/overhand_diagnosis.py)
@@ -264,6 +270,11 @@ class CatchEnvCfg:
                              "9 m/s throw move more than the 5 cm speculative-contact gap between collision passes")
         if self.object_order not in ("random", "cycle"):
             raise ValueError(f"CatchEnvCfg.object_order must be 'random' or 'cycle', got {self.object_order!r}")
+        if self.toss_table < 0:
+            raise ValueError(f"CatchEnvCfg.toss_table must be >= 0, got {self.toss_table!r}")
+        if self.toss_table and (self.toss_file or self.throw_curriculum or self.object_curriculum):
+            raise ValueError("CatchEnvCfg.toss_table is drawn once at the start: it needs the curricula off and no "
+                             "toss_file")
         if not 0.0 <= self.overhand_share <= 1.0:
             raise ValueError(f"CatchEnvCfg.overhand_share must be in [0, 1], got {self.overhand_share!r}")
         if self.overhand_pose not in ("palm_forward", "palm_down"):
@@ -472,7 +483,8 @@ class CatchEnv:
         self.toss_spin = z(N, 3)
         self.toss_target = z(N, 3)
         self.held_steps = z(N, dtype=torch.long)
-        self.tosses_planned = torch.zeros((), dtype=torch.long, device=dev)  # tosses begun, for object_order "cycle"
+        self.tosses_planned = torch.zeros((), dtype=torch.long, device=dev)  # tosses begun, over all worlds
+        self.toss_index = z(N, dtype=torch.long)  # each world's current toss in launch order (its row of toss_table)
         # the episodes reset() begins all start together, so their short (failed) ones end first; counted, they
         # would pull the curricula's success EMAs down for a few updates after every start and resume (seen on the
         # GPU: 0.47 -> 0.18 and back within 10 updates), so the curricula leave this first generation out
@@ -495,6 +507,7 @@ class CatchEnv:
         self.mode_objects_unlocked = [int(min(cfg.objects_start, len(objects)) if cfg.object_curriculum else len(objects))] * 2
         self.mode_success_ema = [0.0, 0.0]
         self.mode_stage_episodes = [0, 0]
+        self.toss_rows = self._draw_toss_table(cfg.toss_table) if cfg.toss_table else None
         # finished / successful episodes of the unlocked objects since the last refresh, per mode (device counters)
         self._cur_n = torch.zeros(2, device=dev)
         self._cur_s = torch.zeros(2, device=dev)
@@ -972,7 +985,14 @@ class CatchEnv:
         self.waiting = self.waiting | worlds
 
         # next toss: object (curriculum), scale, mode, latencies, throw
-        if self.toss_list is None:
+        launch = self.tosses_planned + torch.cumsum(worlds.long(), 0) - 1  # in launch order, over all worlds
+        self.toss_index = torch.where(worlds, launch, self.toss_index)
+        rows = self.toss_rows
+        row = self.toss_index % rows["mode"].shape[0] if rows is not None else None
+        if rows is not None:  # cfg.toss_table: the n-th launch's throw, drawn up front
+            obj, scale_idx, mode = rows["object"][row], rows["scale_idx"][row], rows["mode"][row]
+            start, vel, spin, target = (rows[k][row] for k in ("start", "velocity", "spin", "target"))
+        elif self.toss_list is None:
             (k_under, k_over), (s_under, s_over) = self.mode_objects_unlocked, self.mode_throw_stage
             cycle = cfg.object_order == "cycle"
             if k_under == k_over and not cycle:
@@ -983,8 +1003,7 @@ class CatchEnv:
             mode = (torch.rand(N, device=dev, generator=self.gen) < cfg.overhand_share).float()
             unlocked = torch.where(mode > 0.5, k_over, k_under)
             if cycle:  # in launch order, over all worlds: the n-th toss begun throws object n mod unlocked
-                obj = (self.tosses_planned + torch.cumsum(worlds.long(), 0) - 1) % unlocked
-                self.tosses_planned = self.tosses_planned + worlds.long().sum()
+                obj = launch % unlocked
             elif k_under != k_over:
                 obj = (obj_u * unlocked).long()
             stage = s_under if s_under == s_over else torch.where(mode > 0.5, s_over, s_under)
@@ -993,6 +1012,7 @@ class CatchEnv:
             tl = self.toss_list
             obj, scale_idx, mode = tl["object"][:N].to(dev), tl["scale_idx"][:N].to(dev), tl["mode"][:N].to(dev)
             start, vel, spin, target = (tl[k][:N].to(dev) for k in ("start", "velocity", "spin", "target"))
+        self.tosses_planned = self.tosses_planned + worlds.long().sum()
         variant = obj * self.num_scales + scale_idx
         self.variant_request = torch.where(worlds, variant.int(), self.variant_request)
         self.mode = torch.where(worlds, mode, self.mode)
@@ -1000,16 +1020,21 @@ class CatchEnv:
         self.toss_vel = torch.where(w, vel, self.toss_vel)
         self.toss_spin = torch.where(w, spin, self.toss_spin)
         self.toss_target = torch.where(w, target, self.toss_target)
-        lo, hi = cfg.obs_latency_steps
-        self.obs_latency = torch.where(worlds, torch.randint(lo, hi + 1, (N,), device=dev, generator=self.gen), self.obs_latency)
-        lo, hi = cfg.action_latency_steps
-        self.act_latency = torch.where(worlds, torch.randint(lo, hi + 1, (N,), device=dev, generator=self.gen), self.act_latency)
+        if rows is not None:
+            self.obs_latency = torch.where(worlds, rows["obs_latency"][row], self.obs_latency)
+            self.act_latency = torch.where(worlds, rows["act_latency"][row], self.act_latency)
+        else:
+            lo, hi = cfg.obs_latency_steps
+            self.obs_latency = torch.where(worlds, torch.randint(lo, hi + 1, (N,), device=dev, generator=self.gen), self.obs_latency)
+            lo, hi = cfg.action_latency_steps
+            self.act_latency = torch.where(worlds, torch.randint(lo, hi + 1, (N,), device=dev, generator=self.gen), self.act_latency)
 
         # robot back to its start pose (with start-pose noise), object parked 50 m up, at rest
         home = torch.where(self.mode.unsqueeze(-1) > 0.5, self.arm_home_overhand, self.arm_home_underhand)
         noise_scale = 0.0 if self.toss_list is not None else cfg.noise_start_pose
         robot_q = torch.cat([home, torch.zeros(N, 16, device=dev)], 1)
-        robot_q = (robot_q + noise_scale * torch.randn(N, 22, device=dev, generator=self.gen)).clamp(self.joint_lower, self.joint_upper)
+        start_noise = rows["start_noise"][row] if rows is not None else noise_scale * torch.randn(N, 22, device=dev, generator=self.gen)
+        robot_q = (robot_q + start_noise).clamp(self.joint_lower, self.joint_upper)
         parked = self.parked_pose
         self.q[:, :22] = torch.where(w, robot_q, self.q[:, :22])
         self.q[:, 22:29] = torch.where(w, parked, self.q[:, 22:29])
@@ -1023,12 +1048,42 @@ class CatchEnv:
         ph.solver.reset(ph.state_0, world_mask=wp.from_torch(mask, dtype=wp.bool), flags=0)
         newton.eval_fk(self.scene.model, ph.state_0.joint_q, ph.state_0.joint_qd, ph.state_0)
 
-    def _sample_tosses(self, n: int, stage: float | torch.Tensor | None = None, candidates: int = 24):
+    def _draw_toss_table(self, rows: int) -> dict[str, torch.Tensor]:
+        """cfg.toss_table: `rows` throws in launch order with each episode's randomised parameters, drawn as
+        _begin_wait and _refresh draw them for a world (same distributions) from a stream of their own, seeded by
+        cfg.seed, so that the n-th launch meets row n whatever happened before it."""
+        cfg, dev = self.cfg, self.device
+        g = torch.Generator(device=dev)
+        g.manual_seed(cfg.seed + 7919)
+        u = lambda *shape: torch.rand(*shape, device=dev, generator=g)  # noqa: E731
+        span = lambda r, *shape: r[0] + (r[1] - r[0]) * u(*shape)  # noqa: E731
+        (k_under, k_over), (s_under, s_over) = self.mode_objects_unlocked, self.mode_throw_stage
+        mode = (u(rows) < cfg.overhand_share).float()
+        unlocked = torch.where(mode > 0.5, k_over, k_under)
+        if cfg.object_order == "cycle":  # the n-th toss throws object n mod unlocked, as without the table
+            obj = torch.arange(rows, device=dev) % unlocked
+        else:
+            obj = (u(rows) * unlocked).long()
+        stage = torch.where(mode > 0.5, s_over, s_under)
+        gravity = self.nominal_gravity + cfg.gravity_noise * torch.randn(rows, 3, device=dev, generator=g)
+        start, vel, spin, target = self._sample_tosses(rows, stage, gen=g, gravity=self.nominal_gravity.expand(rows, 3))
+        (o_lo, o_hi), (a_lo, a_hi) = cfg.obs_latency_steps, cfg.action_latency_steps
+        return {"object": obj, "scale_idx": torch.randint(0, self.num_scales, (rows,), device=dev, generator=g),
+                "mode": mode, "start": start, "velocity": vel, "spin": spin, "target": target,
+                "obs_latency": torch.randint(o_lo, o_hi + 1, (rows,), device=dev, generator=g),
+                "act_latency": torch.randint(a_lo, a_hi + 1, (rows,), device=dev, generator=g),
+                "start_noise": cfg.noise_start_pose * torch.randn(rows, 22, device=dev, generator=g),
+                "mass_scale": span(cfg.object_mass_range, rows), "friction": span(cfg.object_friction_range, rows),
+                "robot_mass_scale": span(cfg.robot_mass_range, rows), "pd_gains": span(cfg.pd_gain_range, rows, 1),
+                "gravity": gravity}
+
+    def _sample_tosses(self, n: int, stage: float | torch.Tensor | None = None, candidates: int = 24,
+                       gen: torch.Generator | None = None, gravity: torch.Tensor | None = None):
         """Ballistic throws through targets in the reach box, ranges widened by the throw curriculum stage (one
         number, or one per world; None: self.throw_stage). Each world draws `candidates` flight times and keeps the
         first feasible one (speed and launch angle in range); a world with none keeps a gentle lob straight into
-        its target."""
-        cfg, dev, g = self.cfg, self.device, self.gen
+        its target. gen, gravity (n, 3): the stream and gravity to draw under (the env's own, the worlds' own)."""
+        cfg, dev, g = self.cfg, self.device, self.gen if gen is None else gen
         s = self.throw_stage if stage is None else stage
         u = lambda *shape: torch.rand(*shape, device=dev, generator=g)  # noqa: E731
 
@@ -1049,7 +1104,7 @@ class CatchEnv:
         h_lo, h_hi = centred(cfg.start_height, 0.3)
         start = torch.stack([dist * torch.cos(az), dist * torch.sin(az), h_lo + (h_hi - h_lo) * u(n)], -1)
         v_lo, v_hi = cfg.speed[0], span(cfg.speed, 0.3)[1]
-        gravity = self.gravity[:n]
+        gravity = self.gravity[:n] if gravity is None else gravity
         flight = 0.1 + 1.4 * u(n, candidates)  # s
         vel = solve_launch_velocity(start.unsqueeze(1), target.unsqueeze(1), gravity.unsqueeze(1), flight)
         speed = vel.norm(dim=-1)
@@ -1089,7 +1144,10 @@ class CatchEnv:
         ob = self.scene.body["object"]
         replay = self.toss_list is not None  # replayed tosses run on the nominal parameters
         span = lambda r, *shape: torch.ones(*shape, device=dev) if replay else r[0] + (r[1] - r[0]) * u(*shape)  # noqa: E731
-        mscale = span(cfg.object_mass_range, N)
+        table = self.toss_rows  # cfg.toss_table: each world's row holds its episode's parameters
+        trow = self.toss_index % table["mode"].shape[0] if table is not None else None
+        draw = lambda key, r, *shape: table[key][trow] if table is not None else span(r, *shape)  # noqa: E731
+        mscale = draw("mass_scale", cfg.object_mass_range, N)
         mass = (self.variant_mass[self.variant] * mscale).clamp(max=cfg.object_mass_max)
         ratio = mass / self.body_mass_view[:, ob].clamp_min(1e-9)
         self.body_mass_view[:, ob] = torch.where(w, mass, self.body_mass_view[:, ob])
@@ -1098,11 +1156,11 @@ class CatchEnv:
         self.body_inertia_view[:, ob] = torch.where(w.view(N, 1, 1), inertia, self.body_inertia_view[:, ob])
         self.body_inv_inertia_view[:, ob] = torch.where(w.view(N, 1, 1), torch.linalg.inv(self.body_inertia_view[:, ob]), self.body_inv_inertia_view[:, ob])
         self.obj_mass = torch.where(w, mass, self.obj_mass)
-        mu = torch.full((N,), scene.OBJECT_MU, device=dev) if replay else span(cfg.object_friction_range, N)
+        mu = torch.full((N,), scene.OBJECT_MU, device=dev) if replay else draw("friction", cfg.object_friction_range, N)
         self.obj_mu = torch.where(w, mu, self.obj_mu)
         rows = self.obj_shape_rows
         self.shape_mu_view[rows.flatten()] = torch.where(w.unsqueeze(-1), mu.unsqueeze(-1).expand_as(rows), self.shape_mu_view[rows]).flatten()
-        rm = span(cfg.robot_mass_range, N)
+        rm = draw("robot_mass_scale", cfg.robot_mass_range, N)
         self.robot_mass_scale = torch.where(w, rm, self.robot_mass_scale)
         nr = self.nominal_robot_mass.shape[1]
         self.body_mass_view[:, :nr] = torch.where(w.unsqueeze(-1), self.nominal_robot_mass * rm.unsqueeze(-1), self.body_mass_view[:, :nr])
@@ -1111,13 +1169,14 @@ class CatchEnv:
         wi = w.view(N, 1, 1, 1)
         self.body_inertia_view[:, :nr] = torch.where(wi, ri, self.body_inertia_view[:, :nr])
         self.body_inv_inertia_view[:, :nr] = torch.where(wi, torch.linalg.inv(ri), self.body_inv_inertia_view[:, :nr])
-        gains = span(cfg.pd_gain_range, N, 1)
+        gains = draw("pd_gains", cfg.pd_gain_range, N, 1)
         self.ke_view[:] = torch.where(w.unsqueeze(-1), self.nominal_ke * gains, self.ke_view)
         self.kd_view[:] = torch.where(w.unsqueeze(-1), self.nominal_kd * gains, self.kd_view)
         if replay:  # replayed tosses fly under nominal gravity, as they were drawn
             self.gravity = torch.where(w.unsqueeze(-1), self.nominal_gravity, self.gravity)
         else:
-            grav = self.nominal_gravity + cfg.gravity_noise * torch.randn(N, 3, device=dev, generator=g)
+            grav = (table["gravity"][trow] if table is not None
+                    else self.nominal_gravity + cfg.gravity_noise * torch.randn(N, 3, device=dev, generator=g))
             self.gravity = torch.where(w.unsqueeze(-1), grav, self.gravity)
             # the toss was planned under the old gravity: re-solve its velocity under the new one
             flight = self._flight_time(self.toss_start, self.toss_vel, self.toss_target)

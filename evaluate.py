@@ -86,6 +86,11 @@ class EvalArgs:
     # the reset too (at 512 worlds 512 of the 600), a state a training run sees once per world; 1 counts the
     # episodes that follow another, as training's do (a diagnosis)
     warmup_episodes: int = 0
+    # draw the counted throws (and each one's randomised physics) up front from the seed, the n-th launch taking the
+    # n-th (CatchEnvCfg.toss_table): two policies at one seed then meet the same throws, and results.json lists each
+    # throw's outcome by its index ("throws"), so their reports pair throw by throw. Off: the protocol as before,
+    # each throw drawn as its world frees up (the same distributions; two policies meet different throws)
+    paired_tosses: bool = False
     throw_stage: float = 1.0  # throw curriculum stage of the throws, 0-1: 1 = the paper's full ranges (the protocol);
     #                           lower: that stage's easier throws, what a run trains on there (a diagnosis)
     overhand_share: float | None = None  # share of overhand throws in the randomised evaluation; None -> the
@@ -441,6 +446,7 @@ RECORD_FIELDS = {
     # the episode's index in its world: 0 = the world's first, thrown at the reset with no wait before it (at 512
     # worlds most counted episodes are; training sees mostly later ones, each after a wait of 1-8 steps)
     "world_episode": torch.long,
+    "toss_index": torch.long,  # the episode's throw in launch order over all worlds (its row of --paired-tosses' table)
 }
 
 
@@ -480,6 +486,7 @@ class EpisodeTracker:
                       "prev_vel": torch.zeros(N, 3, device=dev), "vel_valid": z(torch.bool), "reach": z(), "flight": z(),
                       "impact_speed": z(), "palm_speed_at_touch": z(), "first_touch_outer": z(torch.bool),
                       "tips_palm_at_touch": z(), "impact_angle": z(), "world_episode": z(torch.long),
+                      "toss_index": z(torch.long),
                       "prev_palm": torch.zeros(N, 3, device=dev)}
         self.world_launches = z(torch.long)  # throws launched so far in each world
         self.prev_waiting = env.waiting.clone()
@@ -501,7 +508,7 @@ class EpisodeTracker:
                  "fc_max": 0.0, "min_dist": math.inf, "reach": (env.toss_target - palm_pos).norm(dim=-1),
                  "flight": env._flight_time(env.toss_start, env.toss_vel, env.toss_target),
                  "impact_speed": math.nan, "palm_speed_at_touch": math.nan, "tips_palm_at_touch": math.nan,
-                 "impact_angle": math.nan, "world_episode": self.world_launches}
+                 "impact_angle": math.nan, "world_episode": self.world_launches, "toss_index": env.toss_index}
         self.world_launches = self.world_launches + worlds.long()
         for k, v in s.items():
             if k in ("prev_vel", "vel_valid", "prev_palm"):
@@ -597,7 +604,7 @@ class EpisodeTracker:
                   "reach": s["reach"], "flight": s["flight"], "impact_speed": s["impact_speed"],
                   "palm_speed_at_touch": s["palm_speed_at_touch"], "first_touch_outer": s["first_touch_outer"],
                   "tips_palm_at_touch": s["tips_palm_at_touch"], "impact_angle": s["impact_angle"],
-                  "world_episode": s["world_episode"]}
+                  "world_episode": s["world_episode"], "toss_index": s["toss_index"]}
         for k, v in values.items():
             self.buf[k].index_copy_(0, row, v.to(self.buf[k].dtype))
         self.count += rec.sum()
@@ -861,6 +868,9 @@ def write_markdown(res: dict, path: str) -> None:
              f"{meta['wall_s']:.0f} s. Rates: Wilson 95% intervals in brackets."
              + ("" if meta.get("throw_stage", 1.0) >= 1.0 else
                 f" **Throws of curriculum stage {meta['throw_stage']:g}** (easier than the protocol's full ranges).")
+             + ("" if not meta.get("toss_table") else
+                f" Throws drawn up front in launch order ({meta['toss_table']} rows, --paired-tosses): any policy at "
+                f"seed {meta['seed']} meets the same ones, listed by outcome in results.json.")
              + ("" if meta.get("overhand_share", protocol_share) == protocol_share else
                 f" **Overhand share {meta['overhand_share']:g}** (the protocol's is {protocol_share:g}).")
              + ("" if not meta.get("warmup_episodes") else
@@ -1100,7 +1110,14 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
     res["meta"] = {"split": env.cfg.split, "objects": list(env.object_names), "num_envs": env.num_envs,
                    "episodes_per_object": episodes_per_object, "env_steps": health["env_steps"],
                    "wall_s": time.time() - t0, "hold_steps": env.hold_steps, "throw_stage": env.throw_stage,
-                   "overhand_share": env.cfg.overhand_share, "warmup_episodes": warmup_episodes, **(meta or {})}
+                   "overhand_share": env.cfg.overhand_share, "warmup_episodes": warmup_episodes,
+                   "toss_table": env.cfg.toss_table, **(meta or {})}
+    if env.cfg.toss_table:  # each counted throw by its row, so that two policies' reports pair throw by throw
+        order = np.argsort(records["toss_index"], kind="stable")
+        res["throws"] = {"index": records["toss_index"][order].tolist(),
+                         "object": records["object"][order].astype(int).tolist(),
+                         "speed": np.round(records["speed"][order].astype(float), 4).tolist(),
+                         "success": records["success"][order].astype(bool).tolist()}
     return res
 
 
@@ -1291,6 +1308,8 @@ def make_env_cfg(args: EvalArgs, split: str, toss_file: str | None = None, polic
         kw["overhand_share"] = args.overhand_share
     if args.manifest and toss_file is None:  # the benchmark tosses name the project's objects: its own manifest
         kw["manifest"] = args.manifest
+    if args.paired_tosses and toss_file is None:  # rows for every counted throw (30: both splits' objects) and the
+        kw["toss_table"] = 30 * args.episodes_per_object + args.num_envs * (args.warmup_episodes + 2)  # rest
     if hasattr(policy, "env_overrides"):
         kw.update(policy.env_overrides())
     if args.detect_supersample is not None:
@@ -1328,6 +1347,10 @@ def main(argv: list[str] | None = None) -> int:
         if value is not None and not 0.0 <= value <= 1.0:
             print(f"error: {flag} must be in [0, 1], got {value!r}", file=sys.stderr)
             return 2
+    if args.paired_tosses and args.throw_stage < 1.0:
+        print("error: --paired-tosses draws the throws once, at the full ranges; --throw-stage moves them",
+              file=sys.stderr)
+        return 2
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     split = "novel" if args.novel else "train"
     out_dir = args.out or os.path.join("results", split)

@@ -611,3 +611,25 @@ def test_env_set_changes_only_the_fields_named_over_the_checkpoints_own(capsys):
     # the fields are checked together with the checkpoint's own: collision every 2nd substep needs the shorter step
     assert ev.main(["--env-set", "collide_every=2", "--device", "cpu", "--checkpoint", teacher.path]) == 2
     assert "speculative-contact gap" in capsys.readouterr().err
+
+
+def test_paired_tosses_give_two_policies_the_same_throws_in_launch_order(manifest, ev_env, tmp_path, capsys):
+    """--paired-tosses: the still robot and the scripted catcher, whose episodes end at different times and so free
+    their worlds in a different order, meet the same n-th throw (object and speed, by launch index) at one seed, and
+    the report lists each throw's outcome by its index; with --throw-stage it is refused."""
+    base = ["--manifest", manifest, "--bench-tosses", "none", "--device", "cpu", "--num-envs", "4",
+            "--episodes-per-object", "4", "--seed", "2", "--paired-tosses"]
+    throws = {}
+    for policy in ("still", "scripted"):
+        assert ev.main(base + ["--policy", policy, "--out", str(tmp_path / policy)]) == 0
+        res = json.loads((tmp_path / policy / "results.json").read_text())
+        throws[policy] = res["throws"]
+        assert res["meta"]["toss_table"] > 0 and len(res["throws"]["index"]) == res["episodes"] == 8
+    still, scripted = throws["still"], throws["scripted"]
+    assert still["index"] == scripted["index"] == list(range(8))  # the first 8 launched are the counted ones
+    assert still["object"] == scripted["object"] and still["speed"] == scripted["speed"]
+    assert len(set(still["speed"])) == 8  # drawn, not one throw repeated
+    assert "Throws drawn up front in launch order" in (tmp_path / "still" / "results.md").read_text()
+    capsys.readouterr()
+    assert ev.main(base + ["--policy", "still", "--throw-stage", "0.5"]) == 2
+    assert "--paired-tosses draws the throws once" in capsys.readouterr().err
