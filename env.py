@@ -637,6 +637,8 @@ class CatchEnv:
             raise ValueError("reset(stagger=True) with replayed tosses (cfg.toss_file): the tosses are thrown in order")
         if self.toss_list is not None:  # replayed tosses: the same noise and latencies on every replay
             self.gen.manual_seed(self.cfg.seed)
+        if self.toss_list is not None or self.toss_rows is not None:  # a replay or a toss table starts at its first
+            self.tosses_planned.zero_()
         with self._on_stream():
             self.act_hist.zero_()  # no action of an earlier run may reach this one through the latency buffer
             all_worlds = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)

@@ -11,7 +11,9 @@ rates by object, scale, speed, reach and flight time too). `--ratio STUDENT TEAC
 fraction of another's on the toss sets both were scored on (the student issue's measure): the pooled ratio, the mean
 of the per-set ratios with a Student-t 95% interval over the sets, and the pooled ratio in each of those categories
 (where the student falls short: printed by object, scale and flight time, lowest first; `--plot PNG` draws those
-three as bars, one colour per --ratio, each category's bars in the order given). Every report
+three as bars, one colour per --ratio, each category's bars in the order given). Where both policies were scored
+with `evaluate.py --paired-tosses`, their reports list every throw's outcome, and the ratio also gives the difference
+of the two rates paired throw by throw, with its 95% interval beside the one unpaired sets would have. Every report
 pooled under one name must come from the same policy; each report's toss set (its seed, world count, throws per
 object and device kind, from its meta) may appear once under one name: twice would count the same throws twice.
 Reports pooled or paired must share a protocol (object split, throw stage, overhand share, warm-up episodes): a
@@ -136,7 +138,39 @@ def ratio(num: list[dict], den: list[dict]) -> dict:
         sd = (sum((v - mean) ** 2 for v in per_set) / (len(per_set) - 1)) ** 0.5
         t = T975[max(k for k in T975 if k <= len(per_set) - 1)]
         entry["t95"] = [mean - t * sd / len(per_set) ** 0.5, mean + t * sd / len(per_set) ** 0.5]
+    paired = paired_by_throw(num, den)
+    if paired is not None:
+        entry["paired"] = paired
     return entry
+
+
+def paired_by_throw(num: list[dict], den: list[dict]) -> dict | None:
+    """Where both policies' reports of a shared toss set list their throws (evaluate.py --paired-tosses), the two
+    outcomes of every throw side by side: the difference of the rates with a 95% interval from the throws caught by
+    one policy alone (the paired, McNemar-style variance), and the interval two unpaired sets of as many throws would
+    give. None unless every shared set is listed by both."""
+    num_sets, den_sets = {toss_set(r): r for r in num}, {toss_set(r): r for r in den}
+    shared = [t for t in num_sets if t in den_sets]
+    if not shared or not all("throws" in num_sets[t] and "throws" in den_sets[t] for t in shared):
+        return None
+    both = num_only = den_only = n = 0
+    for t in shared:
+        mine = dict(zip(num_sets[t]["throws"]["index"], num_sets[t]["throws"]["success"]))
+        theirs = dict(zip(den_sets[t]["throws"]["index"], den_sets[t]["throws"]["success"]))
+        for i in mine.keys() & theirs.keys():
+            n += 1
+            both += mine[i] and theirs[i]
+            num_only += mine[i] and not theirs[i]
+            den_only += theirs[i] and not mine[i]
+    if n == 0:
+        return None
+    diff = (num_only - den_only) / n
+    se = max(num_only + den_only - n * diff ** 2, 0.0) ** 0.5 / n
+    p_num, p_den = (both + num_only) / n, (both + den_only) / n
+    se_unpaired = ((p_num * (1 - p_num) + p_den * (1 - p_den)) / n) ** 0.5
+    return {"throws": n, "both": both, "num_only": num_only, "den_only": den_only, "difference": diff,
+            "ci95": [diff - 1.96 * se, diff + 1.96 * se],
+            "unpaired_ci95": [diff - 1.96 * se_unpaired, diff + 1.96 * se_unpaired]}
 
 
 def parse(argv: list[str]) -> tuple[list[tuple[str, list[str]]], list[list[str]], str | None]:
@@ -211,6 +245,13 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{num} / {den} over {entry['sets']} shared toss sets: pooled {100 * entry['pooled']:.1f}%; per set "
               f"{min(entry['per_set'].values()) * 100:.0f}-{max(entry['per_set'].values()) * 100:.0f}%, "
               f"mean {100 * entry['mean']:.1f}%{spread}")
+        if "paired" in entry:
+            pair = entry["paired"]
+            lo, hi = (100 * v for v in pair["ci95"])
+            lo_u, hi_u = (100 * v for v in pair["unpaired_ci95"])
+            print(f"  paired by throw over {pair['throws']} throws: {100 * pair['difference']:+.1f} points "
+                  f"[{lo:+.1f}, {hi:+.1f}] (unpaired sets of as many throws: [{lo_u:+.1f}, {hi_u:+.1f}]); "
+                  f"{pair['num_only']} caught by {num} alone, {pair['den_only']} by {den} alone")
         for key in PRINTED_SPLITS:
             shown = sorted(((v, name) for name, v in entry[key].items() if v is not None))
             if shown:

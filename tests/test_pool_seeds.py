@@ -159,3 +159,33 @@ def test_teacher_arms_weigh_each_update_by_the_episodes_it_finished(tmp_path, ca
     bad.write_text("update,success_rate,loss/imitation\n1,0.5,1.0\n")
     with pytest.raises(SystemExit, match="not a train_teacher.py log"):
         plot_teacher_arms.read_log(str(bad), from_update=0)
+
+
+def test_ratio_pairs_throw_by_throw_where_both_reports_list_their_throws(tmp_path, capsys):
+    """evaluate.py --paired-tosses reports list each throw's outcome by its launch index: the ratio then also gives
+    the difference of the rates with the paired interval, from the throws one policy alone caught, which is
+    narrower than two unpaired sets' when the same throws are hard for both; reports without the list get none."""
+    def with_throws(folder: str, success: list[bool]) -> str:
+        path = os.path.join(folder, "results.json")
+        rep = json.load(open(path))
+        rep["throws"] = {"index": list(range(len(success))), "success": success}
+        rep["successes"], rep["episodes"] = sum(success), len(success)
+        rep["success_rate"] = sum(success) / len(success)
+        json.dump(rep, open(path, "w"))
+        return folder
+    # 100 throws: both catch the first 50, the new one also 10 more (50-59), the old one 4 more (60-63)
+    new = [i < 60 for i in range(100)]
+    old = [i < 50 or 60 <= i < 64 for i in range(100)]
+    a = with_throws(report(tmp_path, "new0", 0, (30, 50), (30, 50)), new)
+    b = with_throws(report(tmp_path, "old0", 0, (27, 50), (27, 50)), old)
+    entry = pool_seeds.main(["--policy", "new", a, "--policy", "old", b, "--ratio", "new", "old"])["ratio new / old"]
+    paired = entry["paired"]
+    assert (paired["throws"], paired["both"], paired["num_only"], paired["den_only"]) == (100, 50, 10, 4)
+    assert paired["difference"] == pytest.approx(0.06)
+    width = paired["ci95"][1] - paired["ci95"][0]
+    assert width == pytest.approx(2 * 1.96 * (14 - 100 * 0.06 ** 2) ** 0.5 / 100)
+    assert width < 0.6 * (paired["unpaired_ci95"][1] - paired["unpaired_ci95"][0])
+    assert "paired by throw over 100 throws: +6.0 points" in capsys.readouterr().out
+    plain = [report(tmp_path, f"p{s}", 0, (30, 50), (30, 50)) for s in ("a", "b")]
+    entry = pool_seeds.main(["--policy", "x", plain[0], "--policy", "y", plain[1], "--ratio", "x", "y"])["ratio x / y"]
+    assert "paired" not in entry
