@@ -990,7 +990,7 @@ class CatchEnv:
         launch = self.tosses_planned + torch.cumsum(worlds.long(), 0) - 1  # in launch order, over all worlds
         self.toss_index = torch.where(worlds, launch, self.toss_index)
         rows = self.toss_rows
-        row = self.toss_index % rows["mode"].shape[0] if rows is not None else None
+        row = self.toss_index % cfg.toss_table if rows is not None else None
         if rows is not None:  # cfg.toss_table: the n-th launch's throw, drawn up front
             obj, scale_idx, mode = rows["object"][row], rows["scale_idx"][row], rows["mode"][row]
             start, vel, spin, target = (rows[k][row] for k in ("start", "velocity", "spin", "target"))
@@ -1147,7 +1147,7 @@ class CatchEnv:
         replay = self.toss_list is not None  # replayed tosses run on the nominal parameters
         span = lambda r, *shape: torch.ones(*shape, device=dev) if replay else r[0] + (r[1] - r[0]) * u(*shape)  # noqa: E731
         table = self.toss_rows  # cfg.toss_table: each world's row holds its episode's parameters
-        trow = self.toss_index % table["mode"].shape[0] if table is not None else None
+        trow = self.toss_index % cfg.toss_table if table is not None else None
         draw = lambda key, r, *shape: table[key][trow] if table is not None else span(r, *shape)  # noqa: E731
         mscale = draw("mass_scale", cfg.object_mass_range, N)
         mass = (self.variant_mass[self.variant] * mscale).clamp(max=cfg.object_mass_max)

@@ -27,7 +27,8 @@ t0=$(date +%s)
 while [ $(( $(date +%s) - t0 )) -lt "$POLL_S" ] && ! all_done; do sleep 5; done
 
 for pair in $JOBS; do
-    job=${pair%%:*} copy=${pair#*:} name=$(basename "${pair%%:*}")
+    job=${pair%%:*} copy=${pair#*:}
+    name=$(basename "$job")
     pack=$(mktemp -d)
     for f in log.txt STAGE results.tar.gz; do [ -e "$job/$f" ] && cp "$job/$f" "$pack/"; done
     for run in "$copy"/runs/*/; do

@@ -138,25 +138,23 @@ def ratio(num: list[dict], den: list[dict]) -> dict:
         sd = (sum((v - mean) ** 2 for v in per_set) / (len(per_set) - 1)) ** 0.5
         t = T975[max(k for k in T975 if k <= len(per_set) - 1)]
         entry["t95"] = [mean - t * sd / len(per_set) ** 0.5, mean + t * sd / len(per_set) ** 0.5]
-    paired = paired_by_throw(num, den)
+    paired = paired_by_throw([(num_sets[t], den_sets[t]) for t in shared])
     if paired is not None:
         entry["paired"] = paired
     return entry
 
 
-def paired_by_throw(num: list[dict], den: list[dict]) -> dict | None:
-    """Where both policies' reports of a shared toss set list their throws (evaluate.py --paired-tosses), the two
-    outcomes of every throw side by side: the difference of the rates with a 95% interval from the throws caught by
-    one policy alone (the paired, McNemar-style variance), and the interval two unpaired sets of as many throws would
-    give. None unless every shared set is listed by both."""
-    num_sets, den_sets = {toss_set(r): r for r in num}, {toss_set(r): r for r in den}
-    shared = [t for t in num_sets if t in den_sets]
-    if not shared or not all("throws" in num_sets[t] and "throws" in den_sets[t] for t in shared):
+def paired_by_throw(pairs: list[tuple[dict, dict]]) -> dict | None:
+    """(num, den) reports of each shared toss set: where both of every pair list their throws (evaluate.py
+    --paired-tosses), the two outcomes of every throw side by side: the difference of the rates with a 95% interval
+    from the throws caught by one policy alone (the paired, McNemar-style variance), and the interval two unpaired
+    sets of as many throws would give. None unless every pair lists them."""
+    if not pairs or not all("throws" in num and "throws" in den for num, den in pairs):
         return None
     both = num_only = den_only = n = 0
-    for t in shared:
-        mine = dict(zip(num_sets[t]["throws"]["index"], num_sets[t]["throws"]["success"]))
-        theirs = dict(zip(den_sets[t]["throws"]["index"], den_sets[t]["throws"]["success"]))
+    for num, den in pairs:
+        mine = dict(zip(num["throws"]["index"], num["throws"]["success"]))
+        theirs = dict(zip(den["throws"]["index"], den["throws"]["success"]))
         for i in mine.keys() & theirs.keys():
             n += 1
             both += mine[i] and theirs[i]
