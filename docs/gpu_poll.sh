@@ -6,7 +6,7 @@
 # Why short: a call that is taken back returns nothing of its $OUT (the fifty-second session lost 8 minutes of a
 # teacher run and its evaluations in one 555-s poll), and a machine with no call in flight goes back after its idle
 # release (30 s), so issue polls back to back, each a few minutes at most.
-# Per run, to $OUT: <name>.tgz (the JOB's log.txt, STAGE and results.tar.gz, each run folder's progress.csv and
+# Per run, to $OUT: <name>.tgz (the JOB's log.txt and STAGE, each run folder's progress.csv and
 # learning curve, and the reports this session wrote under COPY_TO/results) and <name>_<run>.pt, a run folder's
 # checkpoint.pt, only when it changed since the last poll copied it (a 15-MB teacher checkpoint per call would eat
 # into the 64 MiB a reply can bring back; every reply's files stay on the calling machine). <name>: the JOB's folder
@@ -30,7 +30,8 @@ for pair in $JOBS; do
     job=${pair%%:*} copy=${pair#*:}
     name=$(basename "$job")
     pack=$(mktemp -d)
-    for f in log.txt STAGE results.tar.gz; do [ -e "$job/$f" ] && cp "$job/$f" "$pack/"; done
+    # (not the JOB's results.tar.gz: it holds the whole tracked results/ too, past a reply's 16 MiB a file)
+    for f in log.txt STAGE; do [ -e "$job/$f" ] && cp "$job/$f" "$pack/"; done
     for run in "$copy"/runs/*/; do
         [ -d "$run" ] || continue
         r=$(basename "$run")
@@ -42,10 +43,16 @@ for pair in $JOBS; do
             if [ "$(cat "$seen" 2>/dev/null)" != "$now" ]; then cp "$ckpt" "$OUT/${name}_$r.pt" && echo "$now" > "$seen"; fi
         fi
     done
-    # the reports this session wrote or rewrote: newer than a tracked file of the private copy (tar keeps mtimes)
-    if [ -d "$copy/results" ]; then
+    # the reports this session wrote or rewrote: each results/ entry holding a file newer than the JOB's .started,
+    # which gpu_session.sh touches before it copies the tree (tar keeps the copied files' times). Not a tracked file's
+    # time: the tree that reached the machine holds results written after it, and the 30 MiB of results/ would not
+    # come back. Not a folder's own time either: a report rewritten in place (results/teacher_train, the fifty-third
+    # session's seed 0) leaves its folder's time as it was.
+    if [ -d "$copy/results" ] && [ -e "$job/.started" ]; then
         mkdir -p "$pack/results"
-        find "$copy/results" -mindepth 1 -maxdepth 1 -newer "$copy/train_teacher.py" -exec cp -r {} "$pack/results/" \;
+        (cd "$copy/results" && find . -type f -newer "$job/.started" | cut -d/ -f2 | sort -u) | while IFS= read -r entry; do
+            cp -r "$copy/results/$entry" "$pack/results/"
+        done
     fi
     tar czf "$OUT/$name.tgz" -C "$pack" .
     rm -rf "$pack"

@@ -120,7 +120,7 @@ TEACHER_RATIO_TO=${TEACHER_RATIO_TO:-}
 # TEACHER_EVAL_S: the trained teacher's (seed 0) evaluation time cap in s; 240, or 480 beside TEACHER_EVAL_SEEDS' sets
 if [ -z "${TEACHER_EVAL_S:-}" ] && [ -n "$TEACHER_EVAL_SEEDS" ]; then TEACHER_EVAL_S=480; fi  # the card is shared then
 TEACHER_EVAL_S=${TEACHER_EVAL_S:-240}
-mkdir -p "$JOB"
+mkdir -p "$JOB" && touch "$JOB/.started"  # docs/gpu_poll.sh brings back the reports written after it
 export PYTHONUNBUFFERED=1
 ORIG=$PWD
 if [ -n "${COPY_TO:-}" ]; then  # run from a private copy, so that a re-synced working tree cannot change later stages

@@ -14,18 +14,23 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def fake_run(tmp_path, stage: str):
-    """A JOB folder at `stage` and its private copy with a teacher run folder, a tracked report and a new one."""
+    """A JOB folder at `stage` and its private copy with a teacher run folder, a tracked report, one rewritten in
+    place and a new one."""
     job, copy = tmp_path / "jobA", tmp_path / "repoA"
     (copy / "runs/teacher").mkdir(parents=True)
     job.mkdir()
     (job / "STAGE").write_text(stage + "\n")
     (job / "log.txt").write_text("=== 18:27:49 teacher training: 8192 worlds\n")
-    (copy / "train_teacher.py").write_text("# tracked\n")
     old = time.time() - 3600
-    os.utime(copy / "train_teacher.py", (old, old))
+    (job / ".started").touch()  # gpu_session.sh's mark, before it copies the tree
+    os.utime(job / ".started", (old + 60, old + 60))
+    (job / "results.tar.gz").write_bytes(b"the whole tracked results/ too")  # too big for a reply: stays
     (copy / "results/teacher_train_old").mkdir(parents=True)  # a tracked report, as old as the tree
     (copy / "results/teacher_train_old/results.md").write_text("old\n")
-    os.utime(copy / "results/teacher_train_old", (old - 10, old - 10))
+    (copy / "results/teacher_train").mkdir()  # a tracked report this session rewrote in place: its folder stays old
+    (copy / "results/teacher_train/results.md").write_text("**Success: 60.7%**\n")
+    for f in ("results/teacher_train_old/results.md", "results/teacher_train_old", "results/teacher_train"):
+        os.utime(copy / f, (old, old))
     (copy / "results/teacher_train_seed3").mkdir()  # one this session wrote
     (copy / "results/teacher_train_seed3/results.md").write_text("**Success: 60.0%**\n")
     (copy / "runs/teacher/progress.csv").write_text("update,success_rate\n2359,0.6\n2360,0.61\n")
@@ -50,8 +55,10 @@ def test_poll_brings_back_a_changed_checkpoint_once_and_the_new_reports(tmp_path
     assert (out / "jobA_teacher.pt").read_bytes() == b"weights of update 2360"
     with tarfile.open(out / "jobA.tgz") as tar:
         names = set(tar.getnames())
-    assert {"./log.txt", "./STAGE", "./runs/teacher/progress.csv", "./results/teacher_train_seed3/results.md"} <= names
+    assert {"./log.txt", "./STAGE", "./runs/teacher/progress.csv", "./results/teacher_train_seed3/results.md",
+            "./results/teacher_train/results.md"} <= names
     assert not any("teacher_train_old" in n for n in names), "a tracked report the session did not write came back"
+    assert "./results.tar.gz" not in names, "the JOB's results.tar.gz holds all of results/: past a reply's 16 MiB"
 
     # unchanged since the last poll: not sent again (replies are limited); rewritten: sent
     done, out, _ = poll(tmp_path, f"{job}:{copy}", "30", "out2")
