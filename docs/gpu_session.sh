@@ -35,17 +35,20 @@
 # and poll both: each run's files are under its COPY_TO (runs/student/), its log under its JOB.
 # Teacher resumes share a card the same way (the fifty-first session's A/B of --desired-kl: three 8192-world resumes of
 # one run folder, 31,500 env-steps/s each, 94,600 together against 87,294 for one alone, 77.9 GB together: an H200;
-# two should fit an H100, untried; one alone used 31,379 MiB in the fifty-second session), each with its own JOB,
+# the fifty-third session's two, 46,500 each, 92,900 together, used 41,699 MiB, so two fit an H100, untried there;
+# one alone used 31,379 MiB in the fifty-second session), each with its own JOB,
 # COPY_TO and TEACHER_EXTRA, the same TEACHER_RESUME, e.g.
 #     JOB=/tmp/jobA COPY_TO=/tmp/repoA TEACHER_RESUME=runs/teacher_s52 TEACHER_MIN=20 TEACHER_EXTRA="--desired-kl 0.004" \
 #         TEACHER_EVAL_SEEDS="$(seq -s ' ' 1 7)" UPDATE_BENCH=0 CAPTURE_BENCH=0 PLAIN_BENCH=0 SOLVER_BENCH=0 VIDEO=0 \
 #         NOVEL_EVAL=0 setsid nohup bash docs/gpu_session.sh > /tmp/jobA.out 2>&1 &
 # then compare their logs with docs/plot_teacher_arms.py and their toss sets with docs/pool_seeds.py --ratio.
 # The packages travel in parts (../shared/gpu/README.md), each call carrying the working tree too (64 MiB in all): the
-# tracked tree is 42 MiB (44.0 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-first session, so make
-# the parts 19 MiB (`PART_MB=19 ../shared/gpu/make-bundle`, or re-split bigger ones: `cat part.* | split -b 19M -d -a 1
-# - piece.`, six pieces; the SHA256 is unchanged), one per call, and carry the kernel cache and a run folder to resume
-# in the call that starts the session.
+# tracked tree is 37 MiB (38.7 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-third session (which
+# dropped the per-set PNGs of the multi-set result folders: their numbers are in each results.json), so make the parts
+# 19 MiB (`PART_MB=19 ../shared/gpu/make-bundle`, or re-split bigger ones: `cat part.* | split -b 19M -d -a 1 -
+# piece.`, six pieces; the SHA256 is unchanged), one per call, and carry the kernel cache and a run folder to resume
+# in the call that starts the session (37 + 15 + 2 + 3 MiB). Keep the tree small: a multi-set folder's reports
+# need no PNGs.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
