@@ -55,30 +55,37 @@ def test_one_distillation_update_lowers_the_imitation_loss():
 @pytest.mark.parametrize("encoder", ["conv", "spatial_softmax"])
 def test_the_depth_encoder_can_learn_where_an_object_is_in_the_image(encoder):
     """A one-pixel object at 1 m (a throw beyond ~1 m at the student's 64x64) anywhere on a 3 m background: the
-    encoder's features, through one linear layer, learn its pixel position to 15% of the spread of positions in 400
-    Adam steps (the aux head's job, on a toy image). Reading depth instead of nearness, neither encoder learnt it."""
+    encoder's features, through one linear layer, learn its pixel position to 15% of the spread of positions within
+    400 Adam steps (the aux head's job, on a toy image), scored on 512 fresh images every 50 steps (measured: the
+    spatial softmax is there by step 150, the strided conv by 300-350). Reading depth instead of nearness, neither
+    encoder learnt it."""
     torch.manual_seed(0)
     shape, batch = (1, 64, 64), 64
     encoder_net = DepthProprioEncoder(shape, 4, StudentNetCfg(encoder=encoder))
     head = torch.nn.Linear(encoder_net.out_dim, 2)
     optimizer = torch.optim.Adam([*encoder_net.parameters(), *head.parameters()], lr=3e-3)
+    held_out = torch.Generator().manual_seed(1)  # its own stream: the training images are those of a plain 400 steps
 
-    def images(n):
-        pixel = torch.randint(0, shape[1], (n, 2))
+    def images(n, generator=None):
+        pixel = torch.randint(0, shape[1], (n, 2), generator=generator)
         depth = torch.full((n, *shape), 3.0)
         depth[torch.arange(n), 0, pixel[:, 0], pixel[:, 1]] = 1.0
         return {"depth": depth, "proprio": torch.zeros(n, 4)}, pixel.float() / (shape[1] - 1) * 2 - 1
 
-    for _ in range(400):
+    relative_rms = []
+    for step in range(1, 401):
         obs, where = images(batch)
         loss = (head(encoder_net(obs)) - where).square().mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    obs, where = images(512)
-    with torch.no_grad():
-        rms = (head(encoder_net(obs)) - where).square().mean().sqrt()
-    assert rms < 0.15 * where.std()
+        if step % 50 == 0:  # stop once learnt: the spatial softmax takes a third of the steps (a minute on 2 cores)
+            obs, where = images(512, held_out)
+            with torch.no_grad():
+                relative_rms.append(((head(encoder_net(obs)) - where).square().mean().sqrt() / where.std()).item())
+            if relative_rms[-1] < 0.15:
+                break
+    assert relative_rms[-1] < 0.15, f"rms / spread every 50 steps: {[round(r, 3) for r in relative_rms]}"
 
 
 def test_the_near_weighted_aux_loss_counts_a_miss_at_the_palm_more_than_one_far_away():
