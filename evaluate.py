@@ -1074,6 +1074,12 @@ def write_report(res: dict, out_dir: str) -> list[str]:
 # One call: evaluate a policy on an env (tests call this directly)
 
 
+# the toss table's per-episode draws listed with each counted throw (results.json "throws"; pd_gains: its first entry,
+# one scale for every joint)
+THROW_PHYSICS = ("mode", "scale_idx", "mass_scale", "friction", "robot_mass_scale", "pd_gains", "obs_latency",
+                 "act_latency")
+
+
 def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_steps: int = 20000, viewer=None,
              progress: bool = True, meta: dict | None = None, warmup_episodes: int = 0) -> dict:
     """Randomised evaluation on env (plus the benchmark on bench_env, if given) -> the results dict.
@@ -1114,10 +1120,18 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
                    "toss_table": env.cfg.toss_table, **(meta or {})}
     if env.cfg.toss_table:  # each counted throw by its row, so that two policies' reports pair throw by throw
         order = np.argsort(records["toss_index"], kind="stable")
-        res["throws"] = {"index": records["toss_index"][order].tolist(),
+        index = records["toss_index"][order]
+        res["throws"] = {"index": index.tolist(),
                          "object": records["object"][order].astype(int).tolist(),
                          "speed": np.round(records["speed"][order].astype(float), 4).tolist(),
-                         "success": records["success"][order].astype(bool).tolist()}
+                         "success": records["success"][order].astype(bool).tolist(),
+                         "outcome": [str(c) for c in outcome[order]]}
+        # and the episode's randomised physics from its row, so that success can be split by any of them (the
+        # table lives on the env's device and is drawn from its generator: a CPU build does not reproduce a GPU's)
+        rows = torch.as_tensor(index % env.cfg.toss_table, dtype=torch.long)
+        for key in THROW_PHYSICS:
+            values = env.toss_rows[key].detach().cpu()[rows].reshape(len(index), -1)[:, 0].double().numpy()
+            res["throws"][key] = np.round(values, 4).tolist()
     return res
 
 

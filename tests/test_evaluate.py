@@ -629,6 +629,28 @@ def test_paired_tosses_give_two_policies_the_same_throws_in_launch_order(manifes
     assert still["index"] == scripted["index"] == list(range(8))  # the first 8 launched are the counted ones
     assert still["object"] == scripted["object"] and still["speed"] == scripted["speed"]
     assert len(set(still["speed"])) == 8  # drawn, not one throw repeated
+    # each throw's randomised physics comes with it, the same for both policies, drawn within the configured ranges
+    from env import CatchEnvCfg
+    cfg = CatchEnvCfg()
+    for key, (lo, hi) in (("friction", cfg.object_friction_range), ("mass_scale", cfg.object_mass_range),
+                          ("obs_latency", cfg.obs_latency_steps), ("pd_gains", cfg.pd_gain_range)):
+        assert still[key] == scripted[key] and len(still[key]) == 8, key
+        assert all(lo - 1e-4 <= v <= hi + 1e-4 for v in still[key]), (key, still[key])
+    assert len(set(still["friction"])) == 8 and set(still["mode"]) <= {0.0, 1.0}
+    for listed in (still, scripted):  # and its outcome: "success" exactly where it was caught
+        assert [o == "success" for o in listed["outcome"]] == listed["success"]
+        assert set(listed["outcome"]) <= {"success", *ev.FAILURE_CLASSES}
+    # docs/throws_by_physics.py: a CPU report's table drawn again from its meta is the one its throws ran with (what
+    # --rebuild gives reports written before the physics was listed), and the split counts every throw once
+    sys.path.insert(0, str(Path(ev.__file__).parent / "docs"))
+    import throws_by_physics
+    meta = json.loads((tmp_path / "still" / "results.json").read_text())["meta"]
+    rebuilt = throws_by_physics.rebuilt_physics(meta, still["object"], np.asarray(still["index"]))
+    for key in ev.THROW_PHYSICS:
+        assert np.allclose(rebuilt[key], still[key], atol=1e-4), (key, rebuilt[key], still[key])
+    table = throws_by_physics.main([str(tmp_path / "still"), str(tmp_path / "scripted")])
+    assert table["throws"] == 16 and table["caught"] == sum(still["success"]) + sum(scripted["success"])
+    assert sum(cell["throws"] for cell in table["friction"]) == 16 and 2 <= len(table["friction"]) <= 3
     assert "Throws drawn up front in launch order" in (tmp_path / "still" / "results.md").read_text()
     capsys.readouterr()
     assert ev.main(base + ["--policy", "still", "--throw-stage", "0.5"]) == 2

@@ -1,0 +1,107 @@
+"""Success split by each throw's randomised physics: object friction, mass scale, PD gains, latencies, mode.
+
+`evaluate.py --paired-tosses` draws every counted throw's physics up front (CatchEnvCfg.toss_table) and lists it with
+each throw in results.json ("throws"); this pools the throws of one policy's reports and prints its success in bins
+of each quantity (thirds of the spread for a continuous one, each value for a discrete one), with Wilson 95%
+intervals: is the grasp friction-limited, or mass-limited?
+
+Reports written before the physics was listed hold only the throws' indices: --rebuild draws their table again on
+this machine from the seed and size in each report's meta. The table is drawn on the env's device from its
+generator, so only a report made on the CPU is rebuilt exactly (the objects are checked against the listed ones).
+
+Run from the repository root, e.g.
+    python docs/throws_by_physics.py results/s53_kl_ab_h200/kl0008_u2540_seed*       # GPU sets of this session on
+    python docs/throws_by_physics.py --rebuild results/teacher_s52_u2360_paired_cpu  # a CPU report from before
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from evaluate import THROW_PHYSICS, wilson  # noqa: E402
+
+
+def rebuilt_physics(meta: dict, listed_objects: list[int], index: np.ndarray) -> dict[str, np.ndarray]:
+    """The report's toss table drawn again on the CPU (same seed, same size: the same rows), at the listed indices."""
+    import warp as wp
+    wp.config.enable_backward, wp.config.quiet = False, True
+    import evaluate as ev
+    from env import CatchEnv
+    if meta.get("device") != "cpu":
+        raise SystemExit(f"--rebuild: the report was made on {meta.get('device_name')}, whose table a CPU draw does "
+                         "not reproduce")
+    args = ev.EvalArgs(device="cpu", num_envs=meta["num_envs"], episodes_per_object=meta["episodes_per_object"],
+                       warmup_episodes=meta["warmup_episodes"], paired_tosses=True, seed=meta["seed"],
+                       bench_tosses="none", overhand_share=meta.get("overhand_share"), manifest=meta.get("manifest"))
+    cfg = ev.make_env_cfg(args, meta["split"])
+    if cfg.toss_table != meta["toss_table"]:
+        raise SystemExit(f"--rebuild: a table of {cfg.toss_table} rows, the report's had {meta['toss_table']}")
+    env = CatchEnv(2, device="cpu", cfg=cfg)  # the table depends on the seed and its size, not on the world count
+    rows = index % cfg.toss_table
+    if not np.array_equal(env.toss_rows["object"].cpu().numpy()[rows], np.asarray(listed_objects)):
+        raise SystemExit("--rebuild: the rebuilt table's objects differ from the report's: not the same draws")
+    return {k: env.toss_rows[k].cpu().numpy().reshape(cfg.toss_table, -1)[rows, 0] for k in THROW_PHYSICS}
+
+
+def load_throws(paths: list[str], rebuild: bool) -> dict[str, np.ndarray]:
+    pooled: dict[str, list] = {}
+    for path in paths:
+        file = os.path.join(path, "results.json") if os.path.isdir(path) else path
+        with open(file) as f:
+            res = json.load(f)
+        throws = res.get("throws")
+        if not throws:
+            raise SystemExit(f"{file}: no throws listed (evaluate it with --paired-tosses)")
+        index = np.asarray(throws["index"])
+        physics = {k: np.asarray(throws[k]) for k in THROW_PHYSICS if k in throws}
+        if len(physics) < len(THROW_PHYSICS):
+            if not rebuild:
+                raise SystemExit(f"{file}: its throws carry no physics (written before it was listed): --rebuild")
+            physics = rebuilt_physics(res["meta"], throws["object"], index)
+        for k, v in {"success": np.asarray(throws["success"], bool), **physics}.items():
+            pooled.setdefault(k, []).append(v)
+    return {k: np.concatenate(v) for k, v in pooled.items()}
+
+
+def split(values: np.ndarray, success: np.ndarray) -> list[tuple[str, int, int]]:
+    """(label, caught, throws) per bin: each value of a discrete quantity (a mode, a scale's index, a latency in
+    steps), else thirds of its spread (an empty third left out)."""
+    distinct = np.unique(values)
+    if len(distinct) <= 8 and np.all(distinct == np.round(distinct)):
+        return [(f"{v:g}", int(success[values == v].sum()), int((values == v).sum())) for v in distinct]
+    edges = np.linspace(values.min(), values.max(), 4)
+    bins = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, 2)
+    return [(f"{edges[b]:.2f}-{edges[b + 1]:.2f}", int(success[bins == b].sum()), int((bins == b).sum()))
+            for b in range(3) if (bins == b).any()]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("reports", nargs="+", help="evaluate.py report folders (or results.json files) of one policy")
+    parser.add_argument("--rebuild", action="store_true", help="draw the tables of reports without listed physics "
+                        "again (CPU reports only)")
+    parser.add_argument("--out", help="write the table as JSON here")
+    args = parser.parse_args(argv)
+    throws = load_throws(args.reports, args.rebuild)
+    success = throws["success"]
+    table = {"throws": int(len(success)), "caught": int(success.sum())}
+    print(f"{len(success)} throws, {100 * success.mean():.1f}% caught")
+    for key in THROW_PHYSICS:
+        cells = split(throws[key], success)
+        table[key] = [{"bin": label, "caught": k, "throws": n, "ci95": list(wilson(k, n))} for label, k, n in cells]
+        print(f"  {key}: " + " | ".join(f"{label}: {100 * k / n:.1f}% [{100 * wilson(k, n)[0]:.0f}, "
+                                        f"{100 * wilson(k, n)[1]:.0f}] of {n}" for label, k, n in cells))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(table, f, indent=1)
+    return table
+
+
+if __name__ == "__main__":
+    main()
