@@ -1080,6 +1080,13 @@ THROW_PHYSICS = ("mode", "scale_idx", "mass_scale", "friction", "robot_mass_scal
                  "act_latency")
 
 
+def throw_physics(env, index: np.ndarray) -> dict[str, np.ndarray]:
+    """THROW_PHYSICS of the throws launched `index`-th, from env's toss table (cfg.toss_table), as float64 arrays."""
+    rows = torch.as_tensor(np.asarray(index) % env.cfg.toss_table, dtype=torch.long)
+    return {key: env.toss_rows[key].detach().cpu()[rows].reshape(len(rows), -1)[:, 0].double().numpy()
+            for key in THROW_PHYSICS}
+
+
 def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_steps: int = 20000, viewer=None,
              progress: bool = True, meta: dict | None = None, warmup_episodes: int = 0) -> dict:
     """Randomised evaluation on env (plus the benchmark on bench_env, if given) -> the results dict.
@@ -1128,9 +1135,7 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
                          "outcome": [str(c) for c in outcome[order]]}
         # and the episode's randomised physics from its row, so that success can be split by any of them (the
         # table lives on the env's device and is drawn from its generator: a CPU build does not reproduce a GPU's)
-        rows = torch.as_tensor(index % env.cfg.toss_table, dtype=torch.long)
-        for key in THROW_PHYSICS:
-            values = env.toss_rows[key].detach().cpu()[rows].reshape(len(index), -1)[:, 0].double().numpy()
+        for key, values in throw_physics(env, index).items():
             res["throws"][key] = np.round(values, 4).tolist()
     return res
 

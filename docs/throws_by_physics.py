@@ -25,6 +25,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from evaluate import THROW_PHYSICS, wilson  # noqa: E402
+from pool_seeds import read_report  # noqa: E402 (docs/, beside this file)
 
 
 def rebuilt_physics(meta: dict, listed_objects: list[int], index: np.ndarray) -> dict[str, np.ndarray]:
@@ -43,26 +44,23 @@ def rebuilt_physics(meta: dict, listed_objects: list[int], index: np.ndarray) ->
     if cfg.toss_table != meta["toss_table"]:
         raise SystemExit(f"--rebuild: a table of {cfg.toss_table} rows, the report's had {meta['toss_table']}")
     env = CatchEnv(2, device="cpu", cfg=cfg)  # the table depends on the seed and its size, not on the world count
-    rows = index % cfg.toss_table
-    if not np.array_equal(env.toss_rows["object"].cpu().numpy()[rows], np.asarray(listed_objects)):
+    if not np.array_equal(env.toss_rows["object"].cpu().numpy()[index % cfg.toss_table], np.asarray(listed_objects)):
         raise SystemExit("--rebuild: the rebuilt table's objects differ from the report's: not the same draws")
-    return {k: env.toss_rows[k].cpu().numpy().reshape(cfg.toss_table, -1)[rows, 0] for k in THROW_PHYSICS}
+    return ev.throw_physics(env, index)
 
 
 def load_throws(paths: list[str], rebuild: bool) -> dict[str, np.ndarray]:
     pooled: dict[str, list] = {}
     for path in paths:
-        file = os.path.join(path, "results.json") if os.path.isdir(path) else path
-        with open(file) as f:
-            res = json.load(f)
+        res = read_report(path)
         throws = res.get("throws")
         if not throws:
-            raise SystemExit(f"{file}: no throws listed (evaluate it with --paired-tosses)")
+            raise SystemExit(f"{path}: no throws listed (evaluate it with --paired-tosses)")
         index = np.asarray(throws["index"])
         physics = {k: np.asarray(throws[k]) for k in THROW_PHYSICS if k in throws}
         if len(physics) < len(THROW_PHYSICS):
             if not rebuild:
-                raise SystemExit(f"{file}: its throws carry no physics (written before it was listed): --rebuild")
+                raise SystemExit(f"{path}: its throws carry no physics (written before it was listed): --rebuild")
             physics = rebuilt_physics(res["meta"], throws["object"], index)
         for k, v in {"success": np.asarray(throws["success"], bool), **physics}.items():
             pooled.setdefault(k, []).append(v)
