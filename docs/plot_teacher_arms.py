@@ -23,11 +23,14 @@ from plot_student_logs import label_csv_pairs, save_figure  # noqa: E402 (docs/ 
 COLUMNS = ("update", "success_rate", "episode/count", "lr", "loss/kl")
 
 
-def read_log(path: str, from_update: int, to_update: int | None = None) -> dict[str, list[float]]:
-    """COLUMNS of a train_teacher.py progress.csv, rows after from_update (up to to_update) with a success rate."""
+def read_log(path: str, from_update: int, to_update: int | None = None,
+             extra: tuple[str, ...] = ()) -> dict[str, list[float]]:
+    """COLUMNS (and the extra columns) of a train_teacher.py progress.csv, rows after from_update (up to to_update)
+    with a success rate."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    missing = set(COLUMNS) - set(rows[0] if rows else {})
+    columns = COLUMNS + tuple(c for c in extra if c not in COLUMNS)
+    missing = set(columns) - set(rows[0] if rows else {})
     if missing:
         raise SystemExit(f"{path}: not a train_teacher.py log (no {', '.join(sorted(missing))} column)")
     last = float("inf") if to_update is None else to_update
@@ -36,7 +39,7 @@ def read_log(path: str, from_update: int, to_update: int | None = None) -> dict[
     if not keep:
         upto = f" up to {to_update}" if to_update is not None else ""
         raise SystemExit(f"{path}: no update after {from_update}{upto}")
-    return {k: [float(r[k]) for r in keep] for k in COLUMNS}
+    return {k: [float(r[k]) if r[k] else float("nan") for r in keep] for k in columns}
 
 
 def binned_success(log: dict[str, list[float]], width: int) -> tuple[list[float], list[float]]:
@@ -65,19 +68,25 @@ def main(argv=None) -> None:
                    "past the part compared: a later resume of the same run folder)")
     p.add_argument("--bin", type=int, default=16, help="updates per success bin")
     p.add_argument("--last", type=int, default=50, help="updates of the closing rate")
+    p.add_argument("--panel", action="append", default=[], metavar="COLUMN", help="one more panel: this progress.csv "
+                   "column against updates, e.g. loss/bounds or policy/std (repeatable)")
     p.add_argument("--skip", type=int, default=16, help="updates after --from-update left out of the slope (the "
                    "first episodes of a start are its early failures)")
     args = p.parse_args(argv)
     if args.bin < 1 or args.last < 1 or args.skip < 0:
         p.error("--bin and --last must be >= 1, --skip >= 0")
-    runs = [(label, read_log(path, args.from_update, args.to_update)) for label, path in label_csv_pairs(p, args.runs)]
+    runs = [(label, read_log(path, args.from_update, args.to_update, tuple(args.panel)))
+            for label, path in label_csv_pairs(p, args.runs)]
 
-    fig, (ax_success, ax_lr, ax_kl) = plt.subplots(1, 3, figsize=(15, 4))
+    fig, axes = plt.subplots(1, 3 + len(args.panel), figsize=(5 * (3 + len(args.panel)), 4))
+    ax_success, ax_lr, ax_kl, *ax_extra = axes
     for label, log in runs:
         mids, rates = binned_success(log, args.bin)
         ax_success.plot(mids, [100 * r for r in rates], marker="o", label=label)
         ax_lr.plot(log["update"], log["lr"], label=label)
         ax_kl.plot(log["update"], log["loss/kl"], lw=0.8, label=label)
+        for ax, column in zip(ax_extra, args.panel):
+            ax.plot(log["update"], log[column], lw=0.8, label=label)
         tail = slice(-args.last, None)
         n_last = sum(log["episode/count"][tail])
         rate_last = sum(s * c for s, c in zip(log["success_rate"][tail], log["episode/count"][tail])) / n_last
@@ -90,7 +99,9 @@ def main(argv=None) -> None:
     ax_success.set(xlabel="update", ylabel=f"training success, % (episode-weighted, bins of {args.bin})")
     ax_lr.set(xlabel="update", ylabel="learning rate", yscale="log")
     ax_kl.set(xlabel="update", ylabel="KL(old || new) per update", yscale="log")
-    save_figure(fig, (ax_success, ax_lr, ax_kl), args.out)
+    for ax, column in zip(ax_extra, args.panel):
+        ax.set(xlabel="update", ylabel=column)
+    save_figure(fig, axes, args.out)
 
 
 if __name__ == "__main__":

@@ -155,6 +155,8 @@ def test_teacher_arms_weigh_each_update_by_the_episodes_it_finished(tmp_path, ca
                             f"one arm={log}"])
     printed = capsys.readouterr().out
     assert "last 3: 74.50% of 2000 episodes" in printed and out.stat().st_size > 0
+    with pytest.raises(SystemExit, match="no loss/bounds column"):  # a --panel the log does not hold
+        plot_teacher_arms.main(["--from-update", "5", "--panel", "loss/bounds", "--out", str(out), f"one arm={log}"])
     bad = tmp_path / "student.csv"
     bad.write_text("update,success_rate,loss/imitation\n1,0.5,1.0\n")
     with pytest.raises(SystemExit, match="not a train_teacher.py log"):
