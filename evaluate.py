@@ -232,6 +232,7 @@ class RecurrentPolicy:
             self.hidden = self.agent.initial_hidden(env.num_envs, starts.device)
         self.hidden = reset_hidden(self.hidden, starts)
         action, self.hidden = self.agent.act_deterministic(obs, self.hidden)
+        self.last_mean = action  # for EpisodeTracker's count of means past the clamp
         return action
 
     def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
@@ -301,6 +302,7 @@ class StudentRecurrentPolicy:
             self.hidden = self.student.initial_hidden(env.num_envs, starts.device)
         self.hidden = reset_hidden(self.hidden, starts)
         action, _, self.hidden = self.student.step({"depth": obs["depth"], "proprio": obs["proprio"]}, self.hidden)
+        self.last_mean = action
         return action
 
     def __call__(self, obs: dict, env, starts: torch.Tensor) -> torch.Tensor:
@@ -473,6 +475,12 @@ class EpisodeTracker:
         self.launched_per_object = torch.zeros(self.num_objects, dtype=torch.long, device=dev)
         self.nonfinite_obs = torch.zeros((), dtype=torch.long, device=dev)
         self.nonfinite_actions = torch.zeros((), dtype=torch.long, device=dev)
+        # action means past the env's clamp (|a| > 1) in live worlds, per ACTION_GROUPS group: where a policy's mean
+        # lies there, its sampled actions in training mostly clamp to the bound too and explore nothing
+        from scene import ACTION_GROUPS
+        self.action_groups = ACTION_GROUPS
+        self.past_bound = torch.zeros(len(ACTION_GROUPS), dtype=torch.long, device=dev)
+        self.live_steps = torch.zeros((), dtype=torch.long, device=dev)
         self.blowups = torch.zeros((), dtype=torch.long, device=dev)
         from env import BLOWUP_CAUSES
         self.blowup_cause_names = BLOWUP_CAUSES
@@ -525,7 +533,10 @@ class EpisodeTracker:
         s["prev_palm"] = env.frames()[0].clone()
 
     # -- every step --
-    def observe(self, obs: dict, actions: torch.Tensor, done: torch.Tensor, info: dict) -> None:
+    def observe(self, obs: dict, actions: torch.Tensor, done: torch.Tensor, info: dict,
+                means: torch.Tensor | None = None) -> None:
+        """One env step's bookkeeping. means: the policy's action means before the env's clamp where it has them
+        (its last_mean), else the actions themselves."""
         env, s, cfg = self.env, self.state, self.env.cfg
         self.nonfinite_obs += (~torch.isfinite(obs["policy"])).sum()
         self.nonfinite_actions += (~torch.isfinite(actions)).sum()
@@ -534,6 +545,10 @@ class EpisodeTracker:
             self.blowup_causes += info["blowup_causes"]
         # the episode in a world was live during this physics step unless the world was waiting before it
         live = ~self.prev_waiting
+        means = actions if means is None or means.shape != actions.shape else means
+        past = (means.abs() > 1.0) & live[:, None]
+        self.past_bound += torch.stack([past[:, cols].sum() for cols in self.action_groups.values()])
+        self.live_steps += live.sum()
         # a world that ended was reset inside step(): its pose now belongs to the next episode, so its state is read
         # only from worlds still in their episode (the ending step's contact forces still count)
         geo = live & ~done
@@ -638,7 +653,10 @@ class EpisodeTracker:
     def health(self) -> dict:
         return {"nonfinite_obs": int(self.nonfinite_obs.item()),
                 "nonfinite_actions": int(self.nonfinite_actions.item()), "blowups": int(self.blowups.item()),
-                "blowup_causes": dict(zip(self.blowup_cause_names, self.blowup_causes.tolist()))}
+                "blowup_causes": dict(zip(self.blowup_cause_names, self.blowup_causes.tolist())),
+                "actions_past_bound": {name: count / max(1, int(self.live_steps.item()) * (cols.stop - cols.start))
+                                       for (name, cols), count in zip(self.action_groups.items(),
+                                                                      self.past_bound.tolist())}}
 
 
 @torch.no_grad()
@@ -671,7 +689,7 @@ def run_episodes(policy, env, episodes_per_object: int | None = None, first_only
     while True:
         actions = policy(obs, env, starts)
         obs, _, done, info = env.step(actions)
-        tracker.observe(obs, actions, done, info)
+        tracker.observe(obs, actions, done, info, means=getattr(policy, "last_mean", None))
         if viewer is not None:
             viewer.update(env, done, info)
         starts = done.clone()  # the env may reuse its buffer
@@ -962,7 +980,10 @@ def write_markdown(res: dict, path: str) -> None:
     causes = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in h.get("blowup_causes", {}).items() if v)
     lines.extend(["## Health", "", f"Physics blow-ups {h['blowups']}{f' ({causes})' if causes else ''}, "
                   f"non-finite observations {h['nonfinite_obs']}, "
-                  f"non-finite actions {h['nonfinite_actions']}, unfinished counted episodes {h['unfinished']}.", ""])
+                  f"non-finite actions {h['nonfinite_actions']}, unfinished counted episodes {h['unfinished']}."
+                  + (" Action means past the env's clamp (|a| > 1, live worlds): " + ", ".join(
+                      f"{name} {100 * share:.1f}%" for name, share in h["actions_past_bound"].items()) + "."
+                     if "actions_past_bound" in h else ""), ""])
     with open(path, "w") as fh:
         fh.write("\n".join(lines))
 

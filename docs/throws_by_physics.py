@@ -9,9 +9,13 @@ Reports written before the physics was listed hold only the throws' indices: --r
 this machine from the seed and size in each report's meta. The table is drawn on the env's device from its
 generator, so only a report made on the CPU is rebuilt exactly (the objects are checked against the listed ones).
 
+With --by-object KEY it also prints the success of each object in each bin of KEY (e.g. scale_idx: which objects
+fail at which size).
+
 Run from the repository root, e.g.
-    python docs/throws_by_physics.py results/s53_kl_ab_h200/kl0008_u2540_seed*       # GPU sets of this session on
-    python docs/throws_by_physics.py --rebuild results/teacher_s52_u2360_paired_cpu  # a CPU report from before
+    python docs/throws_by_physics.py results/s54_bounds_ab_h100/bounds_u2694_seed?      # GPU sets listing physics
+    python docs/throws_by_physics.py --by-object scale_idx results/s54_bounds_ab_h100/bounds_u2694_seed?
+    python docs/throws_by_physics.py --rebuild results/teacher_s52_u2360_paired_cpu     # a CPU report from before
 """
 
 import argparse
@@ -49,10 +53,16 @@ def rebuilt_physics(meta: dict, listed_objects: list[int], index: np.ndarray) ->
     return ev.throw_physics(env, index)
 
 
-def load_throws(paths: list[str], rebuild: bool) -> dict[str, np.ndarray]:
+def load_throws(paths: list[str], rebuild: bool) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The reports' throws pooled (success, object index, physics), and the objects' names the indices refer to."""
     pooled: dict[str, list] = {}
+    names = None
     for path in paths:
         res = read_report(path)
+        if names is None:
+            names = list(res["meta"].get("objects") or [])
+        elif list(res["meta"].get("objects") or []) != names:
+            raise SystemExit(f"{path}: another object list than the first report's: not one protocol's throws")
         throws = res.get("throws")
         if not throws:
             raise SystemExit(f"{path}: no throws listed (evaluate it with --paired-tosses)")
@@ -62,21 +72,28 @@ def load_throws(paths: list[str], rebuild: bool) -> dict[str, np.ndarray]:
             if not rebuild:
                 raise SystemExit(f"{path}: its throws carry no physics (written before it was listed): --rebuild")
             physics = rebuilt_physics(res["meta"], throws["object"], index)
-        for k, v in {"success": np.asarray(throws["success"], bool), **physics}.items():
+        for k, v in {"success": np.asarray(throws["success"], bool), "object": np.asarray(throws["object"]),
+                     **physics}.items():
             pooled.setdefault(k, []).append(v)
-    return {k: np.concatenate(v) for k, v in pooled.items()}
+    return {k: np.concatenate(v) for k, v in pooled.items()}, names
+
+
+def bins_of(values: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """(labels, each value's bin): each value of a discrete quantity (a mode, a scale's index, a latency in steps),
+    else thirds of its spread."""
+    distinct = np.unique(values)
+    if len(distinct) <= 8 and np.all(distinct == np.round(distinct)):
+        return [f"{v:g}" for v in distinct], np.searchsorted(distinct, values)
+    edges = np.linspace(values.min(), values.max(), 4)
+    return ([f"{edges[b]:.2f}-{edges[b + 1]:.2f}" for b in range(3)],
+            np.clip(np.searchsorted(edges, values, side="right") - 1, 0, 2))
 
 
 def split(values: np.ndarray, success: np.ndarray) -> list[tuple[str, int, int]]:
-    """(label, caught, throws) per bin: each value of a discrete quantity (a mode, a scale's index, a latency in
-    steps), else thirds of its spread (an empty third left out)."""
-    distinct = np.unique(values)
-    if len(distinct) <= 8 and np.all(distinct == np.round(distinct)):
-        return [(f"{v:g}", int(success[values == v].sum()), int((values == v).sum())) for v in distinct]
-    edges = np.linspace(values.min(), values.max(), 4)
-    bins = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, 2)
-    return [(f"{edges[b]:.2f}-{edges[b + 1]:.2f}", int(success[bins == b].sum()), int((bins == b).sum()))
-            for b in range(3) if (bins == b).any()]
+    """(label, caught, throws) per bin of bins_of (an empty bin left out)."""
+    labels, bins = bins_of(values)
+    return [(label, int(success[bins == b].sum()), int((bins == b).sum())) for b, label in enumerate(labels)
+            if (bins == b).any()]
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -84,9 +101,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("reports", nargs="+", help="evaluate.py report folders (or results.json files) of one policy")
     parser.add_argument("--rebuild", action="store_true", help="draw the tables of reports without listed physics "
                         "again (CPU reports only)")
+    parser.add_argument("--by-object", choices=THROW_PHYSICS, metavar="KEY", help="also each object's success in "
+                        f"each bin of KEY, one of {', '.join(THROW_PHYSICS)}")
     parser.add_argument("--out", help="write the table as JSON here")
     args = parser.parse_args(argv)
-    throws = load_throws(args.reports, args.rebuild)
+    throws, names = load_throws(args.reports, args.rebuild)
     success = throws["success"]
     table = {"throws": int(len(success)), "caught": int(success.sum())}
     print(f"{len(success)} throws, {100 * success.mean():.1f}% caught")
@@ -95,6 +114,18 @@ def main(argv: list[str] | None = None) -> dict:
         table[key] = [{"bin": label, "caught": k, "throws": n, "ci95": list(wilson(k, n))} for label, k, n in cells]
         print(f"  {key}: " + " | ".join(f"{label}: {100 * k / n:.1f}% [{100 * wilson(k, n)[0]:.0f}, "
                                         f"{100 * wilson(k, n)[1]:.0f}] of {n}" for label, k, n in cells))
+    if args.by_object:
+        labels, bins = bins_of(throws[args.by_object])  # the pooled bins, the same for every object
+        rows = {}
+        print(f"by object and {args.by_object} (% caught, throws in brackets): " + " | ".join(labels))
+        for o in np.unique(throws["object"]):
+            name = names[o] if o < len(names) else str(o)
+            sel = throws["object"] == o
+            rows[name] = [{"bin": label, "caught": int(success[sel & (bins == b)].sum()),
+                           "throws": int((sel & (bins == b)).sum())} for b, label in enumerate(labels)]
+            print(f"  {name:>10}: " + " | ".join(f"{100 * c['caught'] / c['throws']:3.0f}% ({c['throws']})"
+                                                 if c["throws"] else "   -" for c in rows[name]))
+        table["by_object"] = {"key": args.by_object, "objects": rows}
     if args.out:
         with open(args.out, "w") as f:
             json.dump(table, f, indent=1)

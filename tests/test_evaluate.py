@@ -288,9 +288,20 @@ def test_never_closing_hand_is_zero_with_missed_or_ricochet_failures(env, monkey
 
 def test_a_warm_up_leaves_each_worlds_first_episode_out_of_the_count(env):
     """--warmup-episodes 1: the episode thrown at the reset is played, not counted, and takes no object's quota;
-    the count is then of episodes that follow another in their world, as training's do."""
+    the count is then of episodes that follow another in their world, as training's do. The health lists the share
+    of the policy's action means past the env's clamp, per group: read from its means, not from the clamped actions
+    it hands the env (one hand column of sixteen pushed past it here)."""
     k = 2
-    res = ev.evaluate(open_hand(env), env, episodes_per_object=k, progress=False, warmup_episodes=1)
+    mean = open_hand(env)(None, env, None).clone()
+    mean[:, 6] = 1.5  # past the clamp: the env applies 1
+
+    class ClampedMeans:  # as evaluate's teacher and student policies: the means kept, the clamped action returned
+        def __call__(self, obs, env, starts):
+            self.last_mean = mean
+            return mean.clamp(-1.0, 1.0)
+    res = ev.evaluate(ClampedMeans(), env, episodes_per_object=k, progress=False, warmup_episodes=1)
+    hand_past = (mean[:, 6:].abs() > 1).float().mean().item()
+    assert res["health"]["actions_past_bound"] == pytest.approx({"arm": 0.0, "hand": hand_past}) and hand_past >= 1 / 16
     rec = res["_records"]
     assert (rec["world_episode"] >= 1).all()
     assert res["per_world_episode"]["first"]["episodes"] == 0 and res["meta"]["warmup_episodes"] == 1
@@ -651,6 +662,12 @@ def test_paired_tosses_give_two_policies_the_same_throws_in_launch_order(manifes
     table = throws_by_physics.main([str(tmp_path / "still"), str(tmp_path / "scripted")])
     assert table["throws"] == 16 and table["caught"] == sum(still["success"]) + sum(scripted["success"])
     assert sum(cell["throws"] for cell in table["friction"]) == 16 and 2 <= len(table["friction"]) <= 3
+    by_object = throws_by_physics.main(["--by-object", "mode", str(tmp_path / "still")])["by_object"]["objects"]
+    names = meta["objects"]  # each throw in its object's row, in its mode's column
+    for o, name in enumerate(names):
+        listed = [m for obj, m in zip(still["object"], still["mode"]) if obj == o]
+        assert [c["throws"] for c in by_object.get(name, [])] == ([listed.count(0.0), listed.count(1.0)]
+                                                                if listed else []), name
     assert "Throws drawn up front in launch order" in (tmp_path / "still" / "results.md").read_text()
     capsys.readouterr()
     assert ev.main(base + ["--policy", "still", "--throw-stage", "0.5"]) == 2
