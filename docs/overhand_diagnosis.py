@@ -8,6 +8,8 @@ Run from the repository root (CPU is enough, about 3 minutes with a warm kernel 
     python docs/overhand_diagnosis.py --scripted-catch  # ... and whether a scripted closing hand catches in it
     python docs/overhand_diagnosis.py --throws  # the throw statistics, the reach-in-time budget, the basket turn (~30 s)
     python docs/overhand_diagnosis.py --palm-lobs  # scripted catches of lobs into the palm-up hand (~90 s)
+    python docs/overhand_diagnosis.py --palm-lobs --scales 0.8 1.5 1.65 --physics-of checkpoints/teacher.pt
+        # ... at other sizes, in the physics the teacher trained in (its saved contact rules), object by object
 
 Prints, for throw stages 0, 0.3 and 1, the quantiles of the sampled throws (start height, speed, flight time, vertical
 speed and descent angle on arrival at the target); then, for each mode on the curriculum's first stage (ball and
@@ -229,12 +231,16 @@ def scripted_catch(worlds: int = 8) -> None:
               f"{close_radius} m: caught {int((outcome == 1).sum())} of {worlds}")
 
 
-def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = None) -> None:
-    """Every training object at scales 1 and 1.3 lobbed into the palm-up hand of the underhand start pose (0.6 s
+def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = None,
+              scales: tuple[float, ...] = (1.0, 1.3), physics_of: str | None = None) -> None:
+    """Every training object at each of `scales` lobbed into the palm-up hand of the underhand start pose (0.6 s
     from 0.9 m in front, 0.6 m above, 2.45 m/s), the arm held still, the hand closed by three scripts: on the true
     distance, on the delayed observation as it is, and on the delayed observation carried forward over its latency
-    (evaluate.py's --policy scripted). What the physics allows, and what the latency costs a catcher that ignores it."""
+    (evaluate.py's --policy scripted). What the physics allows, and what the latency costs a catcher that ignores it.
+    physics_of: a teacher checkpoint whose trained physics (contact rules, step) the env takes, as evaluate.py does;
+    None: today's CatchEnvCfg."""
     import collections
+    import dataclasses
     import json
     import tempfile
 
@@ -242,16 +248,22 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
     import scene
     from env import load_tosses
 
-    worlds = 24
     solver = {k: v for k, v in (("solver_iterations", solver_iterations), ("ls_iterations", ls_iterations)) if v}
-    env = CatchEnv(worlds, "cpu", CatchEnvCfg(seed=0, noise_start_pose=0.0, overhand_share=0.0, **solver))
+    cfg = CatchEnvCfg()
+    if physics_of:
+        cfg = ev.make_env_cfg(ev.EvalArgs(device="cpu", bench_tosses="none"), "train", policy=load_teacher(physics_of, "cpu"))
+        print(f"  the physics {physics_of} trained in: object friction rule {cfg.object_friction_rule!r}, "
+              f"contact softness {cfg.object_solref!r}, {cfg.substeps} substeps")
+    cfg = dataclasses.replace(cfg, seed=0, noise_start_pose=0.0, overhand_share=0.0, **solver)
+    worlds = len(scene.load_objects(cfg.manifest, cfg.split)[0]) * len(scales)
+    env = CatchEnv(worlds, "cpu", cfg)
     print(f"  solver iterations {env.cfg.solver_iterations}, line-search iterations {env.cfg.ls_iterations}")
     env._begin_wait(torch.ones(worlds, dtype=torch.bool))
     target = env.frames()[0][0] + torch.tensor([0.0, 0.0, 0.06])  # 6 cm above the palm centre
     start, flight = target + torch.tensor([0.9, 0.0, 0.6]), 0.6
     vel = (target - start - 0.5 * torch.tensor([0.0, 0.0, -9.81]) * flight**2) / flight
     tosses = [{"object": name, "scale": scale, "mode": "underhand", "start": start.tolist(), "velocity": vel.tolist(),
-               "spin": [0, 0, 0], "target": target.tolist()} for scale in (1.0, 1.3) for name in env.object_names]
+               "spin": [0, 0, 0], "target": target.tolist()} for scale in scales for name in env.object_names]
     with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
         json.dump({"tosses": tosses}, f)
     env.toss_list = load_tosses(f.name, env.object_names, env.cfg.object_scales)
@@ -275,8 +287,14 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
                          ("the delayed observation", closer(lambda o, e: e.obs_field(o["policy"], "obj_minus_palm"))),
                          ("the delayed observation carried forward (--policy scripted)", ev.ScriptedCatcher())):
         rec, _ = ev.run_tosses(policy, env, progress=False)
-        outcomes = collections.Counter(ev.classify(rec, env.hold_steps).tolist())
+        per_toss = ev.classify(rec, env.hold_steps).tolist()
+        outcomes = collections.Counter(per_toss)
         print(f"  closing on {name}: caught {outcomes.pop('success', 0)} of {worlds}; failures {dict(outcomes)}")
+        n = len(env.object_names)
+        for k, scale in enumerate(scales):  # the tosses run scale by scale, each over every object in order
+            missed = [f"{obj} ({out})" for obj, out in zip(env.object_names, per_toss[k * n:(k + 1) * n])
+                      if out != "success"]
+            print(f"    x{scale:g}: caught {n - len(missed)} of {n}" + (f"; not: {', '.join(missed)}" if missed else ""))
 
 
 def main() -> None:
@@ -291,9 +309,13 @@ def main() -> None:
     parser.add_argument("--solver-iterations", type=int, default=None, help="--palm-lobs with this many solver "
                         "iterations (CatchEnvCfg.solver_iterations; default the env's)")
     parser.add_argument("--ls-iterations", type=int, default=None, help="--palm-lobs line-search iterations")
+    parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 1.3], help="--palm-lobs object scales "
+                        "(each one of CatchEnvCfg.object_scales)")
+    parser.add_argument("--physics-of", default=None, metavar="CHECKPOINT", help="--palm-lobs in the physics this "
+                        "teacher trained in (evaluate.py's rule); default today's CatchEnvCfg")
     args = parser.parse_args()
     if args.palm_lobs:
-        palm_lobs(args.solver_iterations, args.ls_iterations)
+        palm_lobs(args.solver_iterations, args.ls_iterations, tuple(args.scales), args.physics_of)
         return
     if args.pose_search:
         pose_search()
