@@ -43,12 +43,12 @@
 #         NOVEL_EVAL=0 setsid nohup bash docs/gpu_session.sh > /tmp/jobA.out 2>&1 &
 # then compare their logs with docs/plot_teacher_arms.py and their toss sets with docs/pool_seeds.py --ratio.
 # The packages travel in parts (../shared/gpu/README.md), each call carrying the working tree too (64 MiB in all): the
-# tracked tree is 37 MiB (38.7 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-third session (which
-# dropped the per-set PNGs of the multi-set result folders: their numbers are in each results.json), so make the parts
-# 19 MiB (`PART_MB=19 ../shared/gpu/make-bundle`, or re-split bigger ones: `cat part.* | split -b 19M -d -a 1 -
-# piece.`, six pieces; the SHA256 is unchanged), one per call, and carry the kernel cache and a run folder to resume
-# in the call that starts the session (37 + 15 + 2 + 3 MiB). Keep the tree small: a multi-set folder's reports
-# need no PNGs.
+# tracked tree is 42 MiB (44.5 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-fourth session (its 41
+# reports list every throw and its physics; the fifty-third dropped the per-set PNGs of the multi-set result folders:
+# their numbers are in each results.json), so make the parts 17 MiB (`PART_MB=17 ../shared/gpu/make-bundle`, or
+# re-split bigger ones: `cat part.* | split -b 17M -d -a 1 - piece.`, seven pieces; the SHA256 is unchanged), one per
+# call, and carry the kernel cache and a run folder to resume in the call that starts the session (42 + 15 + 3 MiB).
+# Keep the tree small: a multi-set folder's reports need no PNGs.
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
@@ -213,8 +213,19 @@ toss_sets_pool() {  # toss_sets_pool WHO SEEDS RATIO_TO REF: wait for toss_sets_
     wait $toss_set_pids
     for s in $seeds; do { grep -h "Success:" "results/${who}_train_seed$s/results.md" \
         || echo "no report"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
-    # shellcheck disable=SC2086  # a glob, expanded here
-    [ -n "$ratio_to" ] && ratio_args="--policy $ref $(ls -d $ratio_to) --ratio $who $ref"
+    if [ -n "$ratio_to" ]; then  # report folders or results.json files only: the fifty-fourth session's glob also
+        # caught a .md beside the folders, and pool_seeds.py refused the whole pooling
+        local reports="" p
+        # shellcheck disable=SC2086  # a glob (or several), expanded here
+        for p in $ratio_to; do
+            if [ -f "$p/results.json" ] || { [ -f "$p" ] && [ "$(basename "$p")" = results.json ]; }; then
+                reports="$reports $p"
+            else
+                echo "RATIO_TO: $p is not a report (a folder holding results.json, or that file): left out" >> "$JOB/log.txt"
+            fi
+        done
+        [ -n "$reports" ] && ratio_args="--policy $ref$reports --ratio $who $ref"
+    fi
     # shellcheck disable=SC2046,SC2086  # one report folder per seed; ratio_args: words
     run python3 docs/pool_seeds.py --out "results/${who}_train_pooled.json" --policy "$who" "results/${who}_train" \
         $(for s in $seeds; do echo "results/${who}_train_seed$s"; done) $ratio_args

@@ -51,7 +51,7 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     job, copy, log = run_session(tmp_path, TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8", PRE_EVAL="1",
                                  TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}",
                                  EVAL_EXTRA="--bench-tosses none", TEACHER_EVAL_SEEDS="1",
-                                 TEACHER_RATIO_TO="results/teacher_pr?")
+                                 TEACHER_RATIO_TO="results/teacher_pr? results/teacher_train.md")
 
     # the run continued the committed teacher's counters and log, and was slimmed into the private copy
     updates = logged_updates(copy / "runs/teacher/progress.csv")
@@ -69,6 +69,8 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     pooled = json.load(open(copy / "results/teacher_train_pooled.json"))
     assert set(pooled["teacher"]["per_seed"]) == {"0", "1"} and pooled["teacher"]["episodes"] == 24
     assert pooled["ratio teacher / reference"]["sets"] == 1 and "seed 1: **Success:" in log
+    # a RATIO_TO entry that is not a report is left out with a line in the log, not the whole pooling refused
+    assert "RATIO_TO: results/teacher_train.md is not a report" in log
     # the committed teacher was evaluated before any training, and its report is in the packed results from then on
     pre, training = log.index("before training: the committed teacher on the protocol"), log.index("teacher training")
     assert pre < training
