@@ -232,13 +232,14 @@ def scripted_catch(worlds: int = 8) -> None:
 
 
 def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = None,
-              scales: tuple[float, ...] = (1.0, 1.3), physics_of: str | None = None) -> None:
+              scales: tuple[float, ...] = (1.0, 1.3), physics_of: str | None = None, lobs: int = 1) -> None:
     """Every training object at each of `scales` lobbed into the palm-up hand of the underhand start pose (0.6 s
     from 0.9 m in front, 0.6 m above, 2.45 m/s), the arm held still, the hand closed by three scripts: on the true
     distance, on the delayed observation as it is, and on the delayed observation carried forward over its latency
     (evaluate.py's --policy scripted). What the physics allows, and what the latency costs a catcher that ignores it.
     physics_of: a teacher checkpoint whose trained physics (contact rules, step) the env takes, as evaluate.py does;
-    None: today's CatchEnvCfg."""
+    None: today's CatchEnvCfg. lobs: lobs per object and scale, the first at the target, the others aimed 2 cm off
+    it in the palm's plane, evenly round."""
     import collections
     import dataclasses
     import json
@@ -255,15 +256,21 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
         print(f"  the physics {physics_of} trained in: object friction rule {cfg.object_friction_rule!r}, "
               f"contact softness {cfg.object_solref!r}, {cfg.substeps} substeps")
     cfg = dataclasses.replace(cfg, seed=0, noise_start_pose=0.0, overhand_share=0.0, **solver)
-    worlds = len(scene.load_objects(cfg.manifest, cfg.split)[0]) * len(scales)
+    worlds = len(scene.load_objects(cfg.manifest, cfg.split)[0]) * len(scales) * lobs
     env = CatchEnv(worlds, "cpu", cfg)
     print(f"  solver iterations {env.cfg.solver_iterations}, line-search iterations {env.cfg.ls_iterations}")
     env._begin_wait(torch.ones(worlds, dtype=torch.bool))
-    target = env.frames()[0][0] + torch.tensor([0.0, 0.0, 0.06])  # 6 cm above the palm centre
-    start, flight = target + torch.tensor([0.9, 0.0, 0.6]), 0.6
-    vel = (target - start - 0.5 * torch.tensor([0.0, 0.0, -9.81]) * flight**2) / flight
-    tosses = [{"object": name, "scale": scale, "mode": "underhand", "start": start.tolist(), "velocity": vel.tolist(),
-               "spin": [0, 0, 0], "target": target.tolist()} for scale in scales for name in env.object_names]
+    centre = env.frames()[0][0] + torch.tensor([0.0, 0.0, 0.06])  # 6 cm above the palm centre
+    tosses = []
+    for scale in scales:  # world order: scale, then lob, then object
+        for k in range(lobs):
+            angle = 2 * math.pi * (k - 1) / max(1, lobs - 1)
+            target = centre + (0.02 * torch.tensor([math.cos(angle), math.sin(angle), 0.0]) if k else 0.0)
+            start, flight = target + torch.tensor([0.9, 0.0, 0.6]), 0.6
+            vel = (target - start - 0.5 * torch.tensor([0.0, 0.0, -9.81]) * flight**2) / flight
+            tosses += [{"object": name, "scale": scale, "mode": "underhand", "start": start.tolist(),
+                        "velocity": vel.tolist(), "spin": [0, 0, 0], "target": target.tolist()}
+                       for name in env.object_names]
     with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
         json.dump({"tosses": tosses}, f)
     env.toss_list = load_tosses(f.name, env.object_names, env.cfg.object_scales)
@@ -291,10 +298,15 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
         outcomes = collections.Counter(per_toss)
         print(f"  closing on {name}: caught {outcomes.pop('success', 0)} of {worlds}; failures {dict(outcomes)}")
         n = len(env.object_names)
-        for k, scale in enumerate(scales):  # the tosses run scale by scale, each over every object in order
-            missed = [f"{obj} ({out})" for obj, out in zip(env.object_names, per_toss[k * n:(k + 1) * n])
-                      if out != "success"]
-            print(f"    x{scale:g}: caught {n - len(missed)} of {n}" + (f"; not: {', '.join(missed)}" if missed else ""))
+        for k, scale in enumerate(scales):  # the tosses run scale by scale, then lob by lob over every object in order
+            block = per_toss[k * n * lobs:(k + 1) * n * lobs]
+            held = [sum(block[j * n + o] == "success" for j in range(lobs)) for o in range(n)]
+            if lobs == 1:
+                missed = [f"{obj} ({out})" for obj, out in zip(env.object_names, block) if out != "success"]
+                print(f"    x{scale:g}: caught {n - len(missed)} of {n}" + (f"; not: {', '.join(missed)}" if missed else ""))
+            else:
+                print(f"    x{scale:g}: caught {sum(held)} of {n * lobs}; per object (of {lobs}): "
+                      + ", ".join(f"{obj} {h}" for obj, h in zip(env.object_names, held)))
 
 
 def main() -> None:
@@ -311,11 +323,13 @@ def main() -> None:
     parser.add_argument("--ls-iterations", type=int, default=None, help="--palm-lobs line-search iterations")
     parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 1.3], help="--palm-lobs object scales "
                         "(each one of CatchEnvCfg.object_scales)")
+    parser.add_argument("--lobs", type=int, default=1, help="--palm-lobs lobs per object and scale (the first at the "
+                        "palm, the others 2 cm off it)")
     parser.add_argument("--physics-of", default=None, metavar="CHECKPOINT", help="--palm-lobs in the physics this "
                         "teacher trained in (evaluate.py's rule); default today's CatchEnvCfg")
     args = parser.parse_args()
     if args.palm_lobs:
-        palm_lobs(args.solver_iterations, args.ls_iterations, tuple(args.scales), args.physics_of)
+        palm_lobs(args.solver_iterations, args.ls_iterations, tuple(args.scales), args.physics_of, args.lobs)
         return
     if args.pose_search:
         pose_search()
