@@ -10,6 +10,8 @@ Run from the repository root (CPU is enough, about 3 minutes with a warm kernel 
     python docs/overhand_diagnosis.py --palm-lobs  # scripted catches of lobs into the palm-up hand (~90 s)
     python docs/overhand_diagnosis.py --palm-lobs --scales 0.8 1.5 1.65 --physics-of checkpoints/teacher.pt
         # ... at other sizes, in the physics the teacher trained in (its saved contact rules), object by object
+    python docs/overhand_diagnosis.py --palm-lobs --scales 1.5 1.65 --grasps 16 --physics-of checkpoints/teacher.pt
+        # ... sixteen closing hand poses each: does any hold the largest variants?
 
 Prints, for throw stages 0, 0.3 and 1, the quantiles of the sampled throws (start height, speed, flight time, vertical
 speed and descent angle on arrival at the target); then, for each mode on the curriculum's first stage (ball and
@@ -232,14 +234,18 @@ def scripted_catch(worlds: int = 8) -> None:
 
 
 def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = None,
-              scales: tuple[float, ...] = (1.0, 1.3), physics_of: str | None = None, lobs: int = 1) -> None:
+              scales: tuple[float, ...] = (1.0, 1.3), physics_of: str | None = None, lobs: int = 1,
+              grasps: int = 0) -> None:
     """Every training object at each of `scales` lobbed into the palm-up hand of the underhand start pose (0.6 s
     from 0.9 m in front, 0.6 m above, 2.45 m/s), the arm held still, the hand closed by three scripts: on the true
     distance, on the delayed observation as it is, and on the delayed observation carried forward over its latency
     (evaluate.py's --policy scripted). What the physics allows, and what the latency costs a catcher that ignores it.
     physics_of: a teacher checkpoint whose trained physics (contact rules, step) the env takes, as evaluate.py does;
     None: today's CatchEnvCfg. lobs: lobs per object and scale, the first at the target, the others aimed 2 cm off
-    it in the palm's plane, evenly round."""
+    it in the palm's plane, evenly round. grasps > 0: a search instead, `grasps` centre lobs of each object and
+    scale, each closing to its own hand pose (the first the closed hand, the others each joint a random share,
+    0.3-1.5, of the way from the open hand to the closed one, clamped to the joint range), on the true distance only:
+    is there a pose of this hand that holds the object?"""
     import collections
     import dataclasses
     import json
@@ -256,16 +262,18 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
         print(f"  the physics {physics_of} trained in: object friction rule {cfg.object_friction_rule!r}, "
               f"contact softness {cfg.object_solref!r}, {cfg.substeps} substeps")
     cfg = dataclasses.replace(cfg, seed=0, noise_start_pose=0.0, overhand_share=0.0, **solver)
-    worlds = len(scene.load_objects(cfg.manifest, cfg.split)[0]) * len(scales) * lobs
+    reps = grasps or lobs  # worlds per object and scale
+    num_objects = len(scene.load_objects(cfg.manifest, cfg.split)[0])
+    worlds = num_objects * len(scales) * reps
     env = CatchEnv(worlds, "cpu", cfg)
     print(f"  solver iterations {env.cfg.solver_iterations}, line-search iterations {env.cfg.ls_iterations}")
     env._begin_wait(torch.ones(worlds, dtype=torch.bool))
     centre = env.frames()[0][0] + torch.tensor([0.0, 0.0, 0.06])  # 6 cm above the palm centre
     tosses = []
     for scale in scales:  # world order: scale, then lob, then object
-        for k in range(lobs):
+        for k in range(reps):
             angle = 2 * math.pi * (k - 1) / max(1, lobs - 1)
-            target = centre + (0.02 * torch.tensor([math.cos(angle), math.sin(angle), 0.0]) if k else 0.0)
+            target = centre + (0.02 * torch.tensor([math.cos(angle), math.sin(angle), 0.0]) if k and not grasps else 0.0)
             start, flight = target + torch.tensor([0.9, 0.0, 0.6]), 0.6
             vel = (target - start - 0.5 * torch.tensor([0.0, 0.0, -9.81]) * flight**2) / flight
             tosses += [{"object": name, "scale": scale, "mode": "underhand", "start": start.tolist(),
@@ -277,12 +285,17 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
     env.cfg.toss_file = f.name
     os.unlink(f.name)
     open_a, closed_a = env.hand_action_for(scene.HAND_OPEN), env.hand_action_for(scene.HAND_CLOSED)
+    closed_w = closed_a.expand(worlds, -1).clone()  # each world's closing pose
+    if grasps:
+        share = 0.3 + 1.2 * torch.rand(worlds, closed_a.numel(), generator=torch.Generator().manual_seed(0))
+        searched = ((torch.arange(worlds) // num_objects) % reps > 0).unsqueeze(-1)
+        closed_w = torch.where(searched, (open_a + share * (closed_a - open_a)).clamp(-1.0, 1.0), closed_w)
 
     def closer(rel_of):  # close the hand while rel_of(obs, env) is within 15 cm (no memory)
         def policy(obs, env, starts):
             near = (rel_of(obs, env).norm(dim=-1) < 0.15) & ~env.waiting
             action = torch.zeros(env.num_envs, env.num_actions)
-            action[:, 6:] = torch.where(near.unsqueeze(-1), closed_a, open_a)
+            action[:, 6:] = torch.where(near.unsqueeze(-1), closed_w, open_a)
             return action
         return policy
 
@@ -290,22 +303,24 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
         palm_pos, _, _, obj_pos, _, _ = env.frames()
         return obj_pos - palm_pos
 
-    for name, policy in (("the true distance", closer(true_rel)),
-                         ("the delayed observation", closer(lambda o, e: e.obs_field(o["policy"], "obj_minus_palm"))),
-                         ("the delayed observation carried forward (--policy scripted)", ev.ScriptedCatcher())):
+    scripts = [("the true distance", closer(true_rel)),
+               ("the delayed observation", closer(lambda o, e: e.obs_field(o["policy"], "obj_minus_palm"))),
+               ("the delayed observation carried forward (--policy scripted)", ev.ScriptedCatcher())]
+    for name, policy in scripts[:1] if grasps else scripts:
         rec, _ = ev.run_tosses(policy, env, progress=False)
         per_toss = ev.classify(rec, env.hold_steps).tolist()
         outcomes = collections.Counter(per_toss)
         print(f"  closing on {name}: caught {outcomes.pop('success', 0)} of {worlds}; failures {dict(outcomes)}")
         n = len(env.object_names)
         for k, scale in enumerate(scales):  # the tosses run scale by scale, then lob by lob over every object in order
-            block = per_toss[k * n * lobs:(k + 1) * n * lobs]
-            held = [sum(block[j * n + o] == "success" for j in range(lobs)) for o in range(n)]
-            if lobs == 1:
+            block = per_toss[k * n * reps:(k + 1) * n * reps]
+            held = [sum(block[j * n + o] == "success" for j in range(reps)) for o in range(n)]
+            if reps == 1:
                 missed = [f"{obj} ({out})" for obj, out in zip(env.object_names, block) if out != "success"]
                 print(f"    x{scale:g}: caught {n - len(missed)} of {n}" + (f"; not: {', '.join(missed)}" if missed else ""))
             else:
-                print(f"    x{scale:g}: caught {sum(held)} of {n * lobs}; per object (of {lobs}): "
+                print(f"    x{scale:g}: caught {sum(held)} of {n * reps}; per object (of {reps}"
+                      f"{' hand poses' if grasps else ''}): "
                       + ", ".join(f"{obj} {h}" for obj, h in zip(env.object_names, held)))
 
 
@@ -325,11 +340,14 @@ def main() -> None:
                         "(each one of CatchEnvCfg.object_scales)")
     parser.add_argument("--lobs", type=int, default=1, help="--palm-lobs lobs per object and scale (the first at the "
                         "palm, the others 2 cm off it)")
+    parser.add_argument("--grasps", type=int, default=0, help="--palm-lobs: a search over this many closing hand "
+                        "poses per object and scale (the first the closed hand), on the centre lob")
     parser.add_argument("--physics-of", default=None, metavar="CHECKPOINT", help="--palm-lobs in the physics this "
                         "teacher trained in (evaluate.py's rule); default today's CatchEnvCfg")
     args = parser.parse_args()
     if args.palm_lobs:
-        palm_lobs(args.solver_iterations, args.ls_iterations, tuple(args.scales), args.physics_of, args.lobs)
+        palm_lobs(args.solver_iterations, args.ls_iterations, tuple(args.scales), args.physics_of, args.lobs,
+                  args.grasps)
         return
     if args.pose_search:
         pose_search()
