@@ -475,11 +475,10 @@ class EpisodeTracker:
         self.launched_per_object = torch.zeros(self.num_objects, dtype=torch.long, device=dev)
         self.nonfinite_obs = torch.zeros((), dtype=torch.long, device=dev)
         self.nonfinite_actions = torch.zeros((), dtype=torch.long, device=dev)
-        # action means past the env's clamp (|a| > 1) in live worlds, per ACTION_GROUPS group: where a policy's mean
-        # lies there, its sampled actions in training mostly clamp to the bound too and explore nothing
-        from scene import ACTION_GROUPS
-        self.action_groups = ACTION_GROUPS
-        self.past_bound = torch.zeros(len(ACTION_GROUPS), dtype=torch.long, device=dev)
+        # action means past the env's clamp (|a| > 1) in live worlds, per action column (reported per ACTION_GROUPS
+        # group): where a policy's mean lies there, its sampled actions in training mostly clamp to the bound too and
+        # explore nothing
+        self.past_bound = torch.zeros(env.num_actions, dtype=torch.long, device=dev)
         self.live_steps = torch.zeros((), dtype=torch.long, device=dev)
         self.blowups = torch.zeros((), dtype=torch.long, device=dev)
         from env import BLOWUP_CAUSES
@@ -546,8 +545,7 @@ class EpisodeTracker:
         # the episode in a world was live during this physics step unless the world was waiting before it
         live = ~self.prev_waiting
         means = actions if means is None or means.shape != actions.shape else means
-        past = (means.abs() > 1.0) & live[:, None]
-        self.past_bound += torch.stack([past[:, cols].sum() for cols in self.action_groups.values()])
+        self.past_bound += ((means.abs() > 1.0) & live[:, None]).sum(0)
         self.live_steps += live.sum()
         # a world that ended was reset inside step(): its pose now belongs to the next episode, so its state is read
         # only from worlds still in their episode (the ending step's contact forces still count)
@@ -654,9 +652,13 @@ class EpisodeTracker:
         return {"nonfinite_obs": int(self.nonfinite_obs.item()),
                 "nonfinite_actions": int(self.nonfinite_actions.item()), "blowups": int(self.blowups.item()),
                 "blowup_causes": dict(zip(self.blowup_cause_names, self.blowup_causes.tolist())),
-                "actions_past_bound": {name: count / max(1, int(self.live_steps.item()) * (cols.stop - cols.start))
-                                       for (name, cols), count in zip(self.action_groups.items(),
-                                                                      self.past_bound.tolist())}}
+                "actions_past_bound": self.past_bound_shares()}
+
+    def past_bound_shares(self) -> dict[str, float]:
+        """Per ACTION_GROUPS group, the share of its live action entries whose mean lay past the clamp."""
+        from scene import ACTION_GROUPS
+        past, live = self.past_bound.cpu(), max(1, int(self.live_steps.item()))
+        return {name: int(past[cols].sum()) / (live * (cols.stop - cols.start)) for name, cols in ACTION_GROUPS.items()}
 
 
 @torch.no_grad()

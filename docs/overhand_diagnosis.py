@@ -311,14 +311,14 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
         per_toss = ev.classify(rec, env.hold_steps).tolist()
         outcomes = collections.Counter(per_toss)
         print(f"  closing on {name}: caught {outcomes.pop('success', 0)} of {worlds}; failures {dict(outcomes)}")
-        n = len(env.object_names)
+        n = num_objects
         for k, scale in enumerate(scales):  # the tosses run scale by scale, then lob by lob over every object in order
             block = per_toss[k * n * reps:(k + 1) * n * reps]
-            held = [sum(block[j * n + o] == "success" for j in range(reps)) for o in range(n)]
             if reps == 1:
                 missed = [f"{obj} ({out})" for obj, out in zip(env.object_names, block) if out != "success"]
                 print(f"    x{scale:g}: caught {n - len(missed)} of {n}" + (f"; not: {', '.join(missed)}" if missed else ""))
             else:
+                held = [sum(block[j * n + o] == "success" for j in range(reps)) for o in range(n)]
                 print(f"    x{scale:g}: caught {sum(held)} of {n * reps}; per object (of {reps}"
                       f"{' hand poses' if grasps else ''}): "
                       + ", ".join(f"{obj} {h}" for obj, h in zip(env.object_names, held)))
