@@ -1080,6 +1080,22 @@ def make_plots(res: dict, out_dir: str) -> list[str]:
     return paths
 
 
+def report_json(value, level: int = 0) -> str:
+    """JSON of a report as json.dump(indent=1) writes it, but each list of numbers, strings or booleans on one line.
+
+    A report lists every throw (results.json "throws", one list per field): one line per value made a 600-throw
+    report 8,800 lines and the tracked results/ a third larger, and the working tree travels with every GPU call
+    (64 MiB in all). json.load reads both the same."""
+    pad = " " * (level + 1)
+    if isinstance(value, dict) and value:
+        items = ",\n".join(f"{pad}{json.dumps(str(k))}: {report_json(v, level + 1)}" for k, v in value.items())
+        return "{\n" + items + "\n" + " " * level + "}"
+    if isinstance(value, (list, tuple)) and any(isinstance(v, (dict, list, tuple)) for v in value):
+        items = ",\n".join(pad + report_json(v, level + 1) for v in value)
+        return "[\n" + items + "\n" + " " * level + "]"
+    return json.dumps(value)
+
+
 def write_report(res: dict, out_dir: str) -> list[str]:
     """results.json, results.md and the PNG plots in out_dir; returns the paths written."""
     os.makedirs(out_dir, exist_ok=True)
@@ -1087,7 +1103,7 @@ def write_report(res: dict, out_dir: str) -> list[str]:
     clean = {k: v for k, v in res.items() if not k.startswith("_")}
     path_json = os.path.join(out_dir, "results.json")
     with open(path_json, "w") as f:
-        json.dump(clean, f, indent=1)
+        f.write(report_json(clean) + "\n")
     path_md = os.path.join(out_dir, "results.md")
     write_markdown(clean, path_md)
     return [path_json, path_md] + plots

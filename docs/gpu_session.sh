@@ -43,12 +43,14 @@
 #         NOVEL_EVAL=0 setsid nohup bash docs/gpu_session.sh > /tmp/jobA.out 2>&1 &
 # then compare their logs with docs/plot_teacher_arms.py and their toss sets with docs/pool_seeds.py --ratio.
 # The packages travel in parts (../shared/gpu/README.md), each call carrying the working tree too (64 MiB in all): the
-# tracked tree is 42 MiB (44.5 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-fourth session (its 41
+# tracked tree is 44 MiB (46.2 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-fifth session (its 41
 # reports list every throw and its physics; the fifty-third dropped the per-set PNGs of the multi-set result folders:
 # their numbers are in each results.json), so make the parts 17 MiB (`PART_MB=17 ../shared/gpu/make-bundle`, or
 # re-split bigger ones: `cat part.* | split -b 17M -d -a 1 - piece.`, seven pieces; the SHA256 is unchanged), one per
-# call, and carry the kernel cache and a run folder to resume in the call that starts the session (42 + 15 + 3 MiB).
-# Keep the tree small: a multi-set folder's reports need no PNGs.
+# call, and carry the kernel cache, .gpu/SHA256 and a run folder's checkpoint.pt and progress.csv (not the whole folder)
+# in the call that starts the session (44 + 3 + 15 + 2 MiB). Keep the tree small: a multi-set folder's reports need no
+# PNGs. More toss sets of several checkpoints at once, e.g. the novel objects' after the runs: docs/gpu_eval_sets.sh
+# (a call brings back at most 8 files of $OUT: it packs every report into one).
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh

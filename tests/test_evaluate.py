@@ -318,6 +318,21 @@ def test_wilson_interval():
     assert ev.speed_bin(np.array([0.3, 0.5, 1.99, 2.0, 5.0, 8.5, 12.0])).tolist() == [0, 0, 0, 1, 2, 4, 4]
 
 
+def test_report_json_reads_back_the_same_and_lists_each_field_of_the_throws_on_one_line():
+    # the shape of a report: nested tables, intervals, NaN where nothing was counted, a per-throw listing
+    n = 600
+    report = {"success_rate": 0.5, "success_ci95": [0.46, 0.54], "per_object": {"ball": {"episodes": 3, "ci95": None}},
+              "health": {"nan": float("nan"), "empty": {}, "none": []},
+              "benchmark": {"per_toss": [{"index": 0, "success": True}, {"index": 1, "success": False}]},
+              "throws": {"speed": [round(0.01 * i, 4) for i in range(n)], "outcome": ["success", "slipped"] * (n // 2),
+                         "success": [True] * n}}
+    text = ev.report_json(report)
+    assert json.dumps(json.loads(text)) == json.dumps(report)
+    # one line per throw field, not one per throw (json.dump(indent=1): 1,800 lines for these three)
+    assert len(text.splitlines()) < 40
+    assert '"speed": [0.0, 0.01,' in text
+
+
 def tiny_checkpoint(env, path, **model_overrides):
     agent = ActorCritic(env.obs_dims, env.num_actions, dataclasses.replace(TINY_MODEL, **model_overrides))
     from train_teacher import CHECKPOINT_FORMAT
