@@ -1170,6 +1170,10 @@ def evaluate(policy, env, episodes_per_object: int = 50, bench_env=None, max_ste
         res["throws"] = {"index": index.tolist(),
                          "object": records["object"][order].astype(int).tolist(),
                          "speed": np.round(records["speed"][order].astype(float), 4).tolist(),
+                         # the flight time to the target (s) and the palm's distance from it at launch (m): what the
+                         # arm had to do in how long (docs/throws_by_physics.py --by flight reach)
+                         "flight": np.round(records["flight"][order].astype(float), 4).tolist(),
+                         "reach": np.round(records["reach"][order].astype(float), 4).tolist(),
                          "success": records["success"][order].astype(bool).tolist(),
                          "outcome": [str(c) for c in outcome[order]]}
         # and the episode's randomised physics from its row, so that success can be split by any of them (the

@@ -10,11 +10,15 @@ this machine from the seed and size in each report's meta. The table is drawn on
 generator, so only a report made on the CPU is rebuilt exactly (the objects are checked against the listed ones).
 
 With --by-object KEY it also prints the success of each object in each bin of KEY (e.g. scale_idx: which objects
-fail at which size).
+fail at which size); with --by ROW COL the success in each cell of two keys (e.g. flight reach: do the short flights
+fail where the arm has far to go?); with --outcomes KEY how the throws of each bin of KEY ended (missed, ricochet,
+slipped, ...). Besides the physics, reports written since the fifty-fifth session list each throw's flight time to
+the target and the palm's distance from the target at launch ("flight", "reach", binned as evaluate.py's tables).
 
 Run from the repository root, e.g.
     python docs/throws_by_physics.py results/s54_bounds_ab_h100/bounds_u2694_seed?      # GPU sets listing physics
     python docs/throws_by_physics.py --by-object scale_idx results/s54_bounds_ab_h100/bounds_u2694_seed?
+    python docs/throws_by_physics.py --by flight reach --outcomes flight results/teacher_s55_u2865_flight_cpu
     python docs/throws_by_physics.py --rebuild results/teacher_s52_u2360_paired_cpu     # a CPU report from before
 """
 
@@ -28,8 +32,13 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from evaluate import THROW_PHYSICS, wilson  # noqa: E402
+from evaluate import FLIGHT_BINS, REACH_BINS, THROW_PHYSICS, bin_index, bin_labels, wilson  # noqa: E402
 from pool_seeds import read_report  # noqa: E402 (docs/, beside this file)
+
+
+# what each throw may be split by: its randomised physics, then what its launch asked of the arm (newer reports only)
+GEOMETRY = {"flight": FLIGHT_BINS, "reach": REACH_BINS}
+KEYS = THROW_PHYSICS + tuple(GEOMETRY)
 
 
 def rebuilt_physics(meta: dict, listed_objects: list[int], index: np.ndarray) -> dict[str, np.ndarray]:
@@ -72,10 +81,23 @@ def load_throws(paths: list[str], rebuild: bool) -> tuple[dict[str, np.ndarray],
             if not rebuild:
                 raise SystemExit(f"{path}: its throws carry no physics (written before it was listed): --rebuild")
             physics = rebuilt_physics(res["meta"], throws["object"], index)
+        geometry = {k: np.asarray(throws[k], float) for k in GEOMETRY if k in throws}
         for k, v in {"success": np.asarray(throws["success"], bool), "object": np.asarray(throws["object"]),
-                     **physics}.items():
+                     "outcome": np.asarray(throws["outcome"]), **physics, **geometry}.items():
             pooled.setdefault(k, []).append(v)
-    return {k: np.concatenate(v) for k, v in pooled.items()}, names
+    lengths = {k: sum(len(x) for x in v) for k, v in pooled.items()}
+    # a key some reports lack (flight and reach before they were listed) is dropped, not misaligned
+    return {k: np.concatenate(v) for k, v in pooled.items() if lengths[k] == lengths["success"]}, names
+
+
+def key_bins(throws: dict[str, np.ndarray], key: str) -> tuple[list[str], np.ndarray]:
+    """(labels, each throw's bin) of KEY: evaluate.py's bins for flight and reach, else bins_of."""
+    if key not in throws:
+        raise SystemExit(f"{key}: not listed in every report's throws (flight and reach: reports written since the "
+                         "fifty-fifth session)")
+    if key in GEOMETRY:
+        return bin_labels(GEOMETRY[key]), np.asarray(bin_index(throws[key], GEOMETRY[key]))
+    return bins_of(throws[key])
 
 
 def bins_of(values: np.ndarray) -> tuple[list[str], np.ndarray]:
@@ -89,9 +111,8 @@ def bins_of(values: np.ndarray) -> tuple[list[str], np.ndarray]:
             np.clip(np.searchsorted(edges, values, side="right") - 1, 0, 2))
 
 
-def split(values: np.ndarray, success: np.ndarray) -> list[tuple[str, int, int]]:
-    """(label, caught, throws) per bin of bins_of (an empty bin left out)."""
-    labels, bins = bins_of(values)
+def split(labels: list[str], bins: np.ndarray, success: np.ndarray) -> list[tuple[str, int, int]]:
+    """(label, caught, throws) per bin (an empty bin left out)."""
     return [(label, int(success[bins == b].sum()), int((bins == b).sum())) for b, label in enumerate(labels)
             if (bins == b).any()]
 
@@ -101,21 +122,24 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("reports", nargs="+", help="evaluate.py report folders (or results.json files) of one policy")
     parser.add_argument("--rebuild", action="store_true", help="draw the tables of reports without listed physics "
                         "again (CPU reports only)")
-    parser.add_argument("--by-object", choices=THROW_PHYSICS, metavar="KEY", help="also each object's success in "
-                        f"each bin of KEY, one of {', '.join(THROW_PHYSICS)}")
+    parser.add_argument("--by-object", choices=KEYS, metavar="KEY", help="also each object's success in "
+                        f"each bin of KEY, one of {', '.join(KEYS)}")
+    parser.add_argument("--by", nargs=2, choices=KEYS, metavar=("ROW", "COL"), help="also the success in each cell "
+                        "of two keys")
+    parser.add_argument("--outcomes", choices=KEYS, metavar="KEY", help="also how the throws of each bin of KEY ended")
     parser.add_argument("--out", help="write the table as JSON here")
     args = parser.parse_args(argv)
     throws, names = load_throws(args.reports, args.rebuild)
     success = throws["success"]
     table = {"throws": int(len(success)), "caught": int(success.sum())}
     print(f"{len(success)} throws, {100 * success.mean():.1f}% caught")
-    for key in THROW_PHYSICS:
-        cells = split(throws[key], success)
+    for key in (k for k in KEYS if k in throws):
+        cells = split(*key_bins(throws, key), success)
         table[key] = [{"bin": label, "caught": k, "throws": n, "ci95": list(wilson(k, n))} for label, k, n in cells]
         print(f"  {key}: " + " | ".join(f"{label}: {100 * k / n:.1f}% [{100 * wilson(k, n)[0]:.0f}, "
                                         f"{100 * wilson(k, n)[1]:.0f}] of {n}" for label, k, n in cells))
     if args.by_object:
-        labels, bins = bins_of(throws[args.by_object])  # the pooled bins, the same for every object
+        labels, bins = key_bins(throws, args.by_object)  # the pooled bins, the same for every object
         rows = {}
         print(f"by object and {args.by_object} (% caught, throws in brackets): " + " | ".join(labels))
         for o in np.unique(throws["object"]):
@@ -126,6 +150,29 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"  {name:>10}: " + " | ".join(f"{100 * c['caught'] / c['throws']:3.0f}% ({c['throws']})"
                                                  if c["throws"] else "   -" for c in rows[name]))
         table["by_object"] = {"key": args.by_object, "objects": rows}
+    if args.by:
+        (row_labels, row_bins), (col_labels, col_bins) = (key_bins(throws, k) for k in args.by)
+        cells = {}
+        print(f"by {args.by[0]} (rows) and {args.by[1]} (columns), % caught, throws in brackets: " + " | ".join(col_labels))
+        for r, row in enumerate(row_labels):
+            sel = row_bins == r
+            cells[row] = [{"bin": col, "caught": int(success[sel & (col_bins == c)].sum()),
+                           "throws": int((sel & (col_bins == c)).sum())} for c, col in enumerate(col_labels)]
+            print(f"  {row:>10}: " + " | ".join(f"{100 * c['caught'] / c['throws']:3.0f}% ({c['throws']})"
+                                                if c["throws"] else "   -" for c in cells[row]))
+        table["by"] = {"rows": args.by[0], "columns": args.by[1], "cells": cells}
+    if args.outcomes:
+        labels, bins = key_bins(throws, args.outcomes)
+        kinds = sorted(set(throws["outcome"].tolist()), key=lambda c: (c != "success", c))
+        shares = {}
+        print(f"outcomes by {args.outcomes} (% of the bin's throws): " + " | ".join(kinds))
+        for b, label in enumerate(labels):
+            n = int((bins == b).sum())
+            if not n:
+                continue
+            shares[label] = {"throws": n, **{c: int(((bins == b) & (throws["outcome"] == c)).sum()) for c in kinds}}
+            print(f"  {label:>10} ({n}): " + " | ".join(f"{c} {100 * shares[label][c] / n:.1f}%" for c in kinds))
+        table["outcomes"] = {"key": args.outcomes, "bins": shares}
     if args.out:
         with open(args.out, "w") as f:
             json.dump(table, f, indent=1)

@@ -666,6 +666,15 @@ def test_paired_tosses_give_two_policies_the_same_throws_in_launch_order(manifes
     for listed in (still, scripted):  # and its outcome: "success" exactly where it was caught
         assert [o == "success" for o in listed["outcome"]] == listed["success"]
         assert set(listed["outcome"]) <= {"success", *ev.FAILURE_CLASSES}
+    # and what it asked of the arm: the flight time (the throw's alone) and the palm's distance to the target at launch
+    # (the policy's: both start from the start pose, but a policy may move the palm while it waits for the launch),
+    # binned as the report's own tables bin them
+    assert still["flight"] == scripted["flight"] and np.allclose(still["reach"], scripted["reach"], atol=0.05)
+    report = json.loads((tmp_path / "still" / "results.json").read_text())
+    for key, bins, table_key in (("flight", ev.FLIGHT_BINS, "per_flight"), ("reach", ev.REACH_BINS, "per_reach")):
+        counts = np.bincount(ev.bin_index(np.asarray(still[key]), bins), minlength=len(bins))
+        assert counts.tolist() == [report[table_key].get(label, {}).get("episodes", 0)
+                                   for label in ev.bin_labels(bins)], key
     # docs/throws_by_physics.py: a CPU report's table drawn again from its meta is the one its throws ran with (what
     # --rebuild gives reports written before the physics was listed), and the split counts every throw once
     sys.path.insert(0, str(Path(ev.__file__).parent / "docs"))
@@ -683,6 +692,15 @@ def test_paired_tosses_give_two_policies_the_same_throws_in_launch_order(manifes
         listed = [m for obj, m in zip(still["object"], still["mode"]) if obj == o]
         assert [c["throws"] for c in by_object.get(name, [])] == ([listed.count(0.0), listed.count(1.0)]
                                                                 if listed else []), name
+    # --by flight reach and --outcomes flight count every throw once, in its own flight bin
+    crossed = throws_by_physics.main(["--by", "flight", "reach", "--outcomes", "flight", str(tmp_path / "still"),
+                                      str(tmp_path / "scripted")])
+    assert sum(c["throws"] for row in crossed["by"]["cells"].values() for c in row) == 16
+    flight_bins = np.bincount(ev.bin_index(np.asarray(still["flight"] + scripted["flight"]), ev.FLIGHT_BINS), minlength=4)
+    outcomes = crossed["outcomes"]["bins"]
+    assert [outcomes.get(label, {}).get("throws", 0) for label in ev.bin_labels(ev.FLIGHT_BINS)] == flight_bins.tolist()
+    assert sum(v for bin_ in outcomes.values() for k, v in bin_.items() if k != "throws") == 16
+    assert sum(bin_.get("success", 0) for bin_ in outcomes.values()) == crossed["caught"]
     assert "Throws drawn up front in launch order" in (tmp_path / "still" / "results.md").read_text()
     capsys.readouterr()
     assert ev.main(base + ["--policy", "still", "--throw-stage", "0.5"]) == 2
