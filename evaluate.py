@@ -1088,7 +1088,9 @@ def report_json(value, level: int = 0) -> str:
     (64 MiB in all). json.load reads both the same."""
     pad = " " * (level + 1)
     if isinstance(value, dict) and value:
-        items = ",\n".join(f"{pad}{json.dumps(str(k))}: {report_json(v, level + 1)}" for k, v in value.items())
+        # keys as json writes them: a str as it is, True/None as "true"/"null", a number as its repr
+        keys = [k if isinstance(k, str) else json.dumps(k) for k in value]
+        items = ",\n".join(f"{pad}{json.dumps(k)}: {report_json(v, level + 1)}" for k, v in zip(keys, value.values()))
         return "{\n" + items + "\n" + " " * level + "}"
     if isinstance(value, (list, tuple)) and any(isinstance(v, (dict, list, tuple)) for v in value):
         items = ",\n".join(pad + report_json(v, level + 1) for v in value)

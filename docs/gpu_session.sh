@@ -33,7 +33,7 @@
 #     JOB=/tmp/jobA COPY_TO=/tmp/repoA TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="..." setsid nohup bash docs/gpu_session.sh ... &
 #     JOB=/tmp/jobB COPY_TO=/tmp/repoB TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="... --other" setsid nohup bash ... &
 # and poll both: each run's files are under its COPY_TO (runs/student/), its log under its JOB.
-# Teacher resumes share a card the same way (the fifty-first session's A/B of --desired-kl: three 8192-world resumes of
+# Teacher resumes share a card the same way (docs/gpu_arms.sh unpacks the carried package and starts them) (the fifty-first session's A/B of --desired-kl: three 8192-world resumes of
 # one run folder, 31,500 env-steps/s each, 94,600 together against 87,294 for one alone, 77.9 GB together: an H200;
 # the fifty-third session's two, 46,500 each, 92,900 together, used 41,699 MiB, so two fit an H100, untried there;
 # one alone used 31,379 MiB in the fifty-second session), each with its own JOB,

@@ -1,0 +1,110 @@
+"""docs/gpu_arms.sh, the call that starts a GPU session's teacher arms, run on the CPU from a copy of the repository.
+
+That call comes after seven calls of carried pieces: a check that fails there costs them all (the fifty-fifth
+session's first try stopped at the SHA check, its .gpu/SHA256 left out of the carry). So: a wrong piece set or a
+missing run folder is refused before anything starts, the arms' flags are split as written and the run folder goes
+with the tree, and one real arm resumes the committed teacher and is polled back.
+"""
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tarfile
+
+import pytest
+
+from models import load_checkpoint
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    """A copy of the working tree (tracked and untracked-not-ignored files, as a lent machine gets it) with a fake
+    package in two pieces and its SHA256 under .gpu/ (no kernel cache: that branch only prints)."""
+    root = tmp_path_factory.mktemp("gpu_arms")
+    copy = root / "repo"
+    files = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                           capture_output=True, check=True).stdout.split(b"\0")
+    for f in filter(None, files):
+        src = os.path.join(ROOT, f.decode())
+        if os.path.isfile(src):
+            dst = copy / f.decode()
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst)
+    (root / "pkg").mkdir()
+    (root / "pkg" / "fake_module.py").write_text("FAKE = 1\n")
+    package = root / "package.tar.xz"
+    with tarfile.open(package, "w:xz") as tar:
+        tar.add(root / "pkg" / "fake_module.py", arcname="fake_module.py")
+    pieces = root / "pieces"
+    pieces.mkdir()
+    data = package.read_bytes()
+    (pieces / "piece.0").write_bytes(data[: len(data) // 2])
+    (pieces / "piece.1").write_bytes(data[len(data) // 2:])
+    (copy / ".gpu").mkdir()
+    (copy / ".gpu" / "SHA256").write_text(hashlib.sha256(data).hexdigest() + "\n")
+    return root
+
+
+def arms(repo, tmp_path, **settings):
+    env = {k: v for k, v in os.environ.items() if k != "OUT"}  # no poll unless a test asks for one
+    env.update({"SITE": str(tmp_path / "site"), "PIECES": str(repo / "pieces"), "JOB_ROOT": str(tmp_path / "jobs"),
+                **settings})
+    return subprocess.run(["bash", "docs/gpu_arms.sh"], cwd=repo / "repo", env=env, capture_output=True, text=True,
+                          timeout=900)
+
+
+def test_wrong_pieces_or_a_missing_run_folder_are_refused_before_anything_starts(repo, tmp_path):
+    wrong = tmp_path / "wrong"
+    wrong.mkdir()
+    (wrong / "piece.0").write_bytes((repo / "pieces" / "piece.0").read_bytes())  # piece.1 not carried yet
+    done = arms(repo, tmp_path, PIECES=str(wrong))
+    assert done.returncode == 2 and "SHA256 differs" in done.stderr and "piece.0" in done.stderr, done.stderr
+    done = arms(repo, tmp_path, TEACHER_RESUME="runs/no_such_run")
+    assert done.returncode == 2 and "runs/no_such_run/checkpoint.pt" in done.stderr, done.stderr
+    done = arms(repo, tmp_path, ARMS="--entropy-coef 0.005")
+    assert done.returncode == 2 and "NAME:" in done.stderr, done.stderr
+    assert not (tmp_path / "site").exists() and not (tmp_path / "jobs").exists()
+
+
+def test_arms_split_as_written_and_the_run_folder_travels_with_the_tree(repo, tmp_path):
+    run = repo / "repo" / "runs" / "teacher_prev"
+    run.mkdir(parents=True)
+    shutil.copy2(repo / "repo" / "checkpoints" / "teacher.pt", run / "checkpoint.pt")
+    (run / "progress.csv").write_text("update\n1\n")
+    done = arms(repo, tmp_path, DRY_RUN="1", TEACHER_RESUME="runs/teacher_prev",
+                ARMS="A: B:--entropy-coef 0.005 --horizon 64 C:--desired-kl 0.004")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert (tmp_path / "site" / "fake_module.py").read_text() == "FAKE = 1\n"  # the pieces, joined and unpacked
+    lines = {line.split()[1]: line for line in done.stdout.splitlines() if line.startswith("arm ")}
+    assert set(lines) == {"A", "B", "C"}
+    assert "TEACHER_EXTRA=''" in lines["A"] or "TEACHER_EXTRA= " in lines["A"], lines["A"]
+    assert r"TEACHER_EXTRA=--entropy-coef\ 0.005\ --horizon\ 64 " in lines["B"], lines["B"]
+    assert r"TEACHER_EXTRA=--desired-kl\ 0.004 " in lines["C"] and f"JOB={tmp_path}/jobs/jobC" in lines["C"]
+    assert r"EVAL_EXTRA=--paired-tosses" in lines["A"] and r"TEACHER_EVAL_SEEDS=1\ 2\ 3\ 4\ 5\ 6\ 7" in lines["A"]
+    # the run folder went with the copied tree (gpu_session.sh resumes it from there); .gpu/ did not
+    copied = tmp_path / "jobs" / "repoP"
+    assert (copied / "runs" / "teacher_prev" / "checkpoint.pt").is_file() and not (copied / ".gpu").exists()
+    # a second call finds the package unpacked and does not need the pieces again
+    again = arms(repo, tmp_path, DRY_RUN="1", PIECES=str(tmp_path / "none"))
+    assert again.returncode == 0 and "already unpacked" in again.stdout, again.stdout + again.stderr
+
+
+@pytest.mark.skipif(shutil.which("xz") is None, reason="the pieces and the results are packed with xz")
+def test_one_arm_resumes_the_committed_teacher_and_is_polled_back(repo, tmp_path):
+    committed = repo / "repo" / "checkpoints" / "teacher.pt"
+    first = load_checkpoint(str(committed), "cpu", ("update",))["update"]
+    out = tmp_path / "out"
+    done = arms(repo, tmp_path, OUT=str(out), POLL_S="600", TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8",
+                ARMS=f"A:--device cpu --num-envs 4 --max-updates {first + 1}", TEACHER_EVAL_SEEDS="",
+                EVAL_ENVS="12", EVAL_EPISODES="1", EVAL_EXTRA="--bench-tosses none")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "all done" in done.stdout, done.stdout[-3000:]
+    job = tmp_path / "jobs" / "jobA"
+    log = (job / "log.txt").read_text()
+    assert "--max-updates" in log and (job / "STAGE").read_text().strip() == "done", log[-2000:]
+    progress = (tmp_path / "jobs" / "repoA" / "runs" / "teacher" / "progress.csv").read_text().splitlines()
+    assert progress[-1].split(",")[0] == str(first + 1), progress[-1][:80]
+    assert (out / "jobA.tgz").is_file()  # the poll brought the arm's log and progress back
