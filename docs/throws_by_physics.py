@@ -82,8 +82,9 @@ def load_throws(paths: list[str], rebuild: bool) -> tuple[dict[str, np.ndarray],
                 raise SystemExit(f"{path}: its throws carry no physics (written before it was listed): --rebuild")
             physics = rebuilt_physics(res["meta"], throws["object"], index)
         geometry = {k: np.asarray(throws[k], float) for k in GEOMETRY if k in throws}
+        outcome = {"outcome": np.asarray(throws["outcome"])} if "outcome" in throws else {}
         for k, v in {"success": np.asarray(throws["success"], bool), "object": np.asarray(throws["object"]),
-                     "outcome": np.asarray(throws["outcome"]), **physics, **geometry}.items():
+                     **outcome, **physics, **geometry}.items():
             pooled.setdefault(k, []).append(v)
     lengths = {k: sum(len(x) for x in v) for k, v in pooled.items()}
     # a key some reports lack (flight and reach before they were listed) is dropped, not misaligned
@@ -153,7 +154,8 @@ def main(argv: list[str] | None = None) -> dict:
     if args.by:
         (row_labels, row_bins), (col_labels, col_bins) = (key_bins(throws, k) for k in args.by)
         cells = {}
-        print(f"by {args.by[0]} (rows) and {args.by[1]} (columns), % caught, throws in brackets: " + " | ".join(col_labels))
+        print(f"by {args.by[0]} (rows) and {args.by[1]} (columns), % caught, throws in brackets: "
+              + " | ".join(col_labels))
         for r, row in enumerate(row_labels):
             sel = row_bins == r
             cells[row] = [{"bin": col, "caught": int(success[sel & (col_bins == c)].sum()),
@@ -163,6 +165,8 @@ def main(argv: list[str] | None = None) -> dict:
         table["by"] = {"rows": args.by[0], "columns": args.by[1], "cells": cells}
     if args.outcomes:
         labels, bins = key_bins(throws, args.outcomes)
+        if "outcome" not in throws:
+            raise SystemExit("--outcomes: not every report lists its throws' outcomes")
         kinds = sorted(set(throws["outcome"].tolist()), key=lambda c: (c != "success", c))
         shares = {}
         print(f"outcomes by {args.outcomes} (% of the bin's throws): " + " | ".join(kinds))
