@@ -69,6 +69,7 @@ def test_wrong_pieces_or_a_missing_run_folder_are_refused_before_anything_starts
     assert not (tmp_path / "site").exists() and not (tmp_path / "jobs").exists()
 
 
+@pytest.mark.skipif(shutil.which("xz") is None, reason="the pieces are unpacked with xz")
 def test_arms_split_as_written_and_the_run_folder_travels_with_the_tree(repo, tmp_path):
     run = repo / "repo" / "runs" / "teacher_prev"
     run.mkdir(parents=True)
