@@ -5,7 +5,8 @@
 # fifty-fifth's first try stopped at the check: .gpu/SHA256 was not carried).
 #
 # Before it, one call per piece (a call carries 64 MiB with the tree): mkdir -p /tmp/gpu && cp .gpu/p55/piece.N /tmp/gpu/
-# (carry [".gpu/p55/piece.N"]). Then, carrying .gpu/SHA256, the kernel cache and the run folder's two files
+# (carry [".gpu/p55/piece.N"]; the kernel cache can go with the smallest piece the same way: cp
+# .gpu/warp_cache.part.00 /tmp/gpu/). Then, carrying .gpu/SHA256, the kernel cache and the run folder's two files
 # (carry [".gpu/SHA256", ".gpu/warp_cache.part.00", "runs/teacher_s55_A/checkpoint.pt", "runs/teacher_s55_A/progress.csv"]):
 #     ARMS="A: B:--horizon 64 --num-minibatches 16" TEACHER_RESUME=runs/teacher_s55_A TEACHER_MIN=17 \
 #         TEACHER_RATIO_TO="results/s55_entropy_ab_h100/ctrl_u2865_seed*" bash docs/gpu_arms.sh
@@ -57,9 +58,14 @@ fi
 export PYTHONPATH=$SITE${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 python3 -c 'import warp, newton, torch; print("warp", warp.__version__, "newton", newton.__version__, "torch", torch.__version__)' \
     || fail "the package does not import"
-if ls .gpu/warp_cache.part.* > /dev/null 2>&1; then
-    mkdir -p "$HOME/.cache" && cat .gpu/warp_cache.part.* | xz -d | tar x -C "$HOME/.cache" && echo "kernel cache unpacked"
-else echo "no .gpu/warp_cache.part.* carried: the first update waits for the kernels to compile"; fi
+# the kernel cache: carried in this call (.gpu/), or copied beside the pieces in an earlier one (the launch call's
+# carry passes 64 MiB once the tree, the checkpoint, its log and the cache together do)
+cache=""
+for dir in .gpu "$PIECES"; do ls "$dir"/warp_cache.part.* > /dev/null 2>&1 && { cache=$dir; break; }; done
+if [ -n "$cache" ]; then
+    mkdir -p "$HOME/.cache" && cat "$cache"/warp_cache.part.* | xz -d | tar x -C "$HOME/.cache" \
+        && echo "kernel cache unpacked (from $cache)" || fail "unpacking the kernel cache from $cache failed"
+else echo "no kernel cache carried (.gpu/ or $PIECES): the first update waits for the kernels to compile"; fi
 command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.total,memory.used --format=csv,noheader
 
 # the arms run from a copy of this tree (the next call's tree replaces this one), the run folder to resume included

@@ -88,9 +88,19 @@ def test_arms_split_as_written_and_the_run_folder_travels_with_the_tree(repo, tm
     # the run folder went with the copied tree (gpu_session.sh resumes it from there); .gpu/ did not
     copied = tmp_path / "jobs" / "repoP"
     assert (copied / "runs" / "teacher_prev" / "checkpoint.pt").is_file() and not (copied / ".gpu").exists()
-    # a second call finds the package unpacked and does not need the pieces again
-    again = arms(repo, tmp_path, DRY_RUN="1", PIECES=str(tmp_path / "none"))
+    assert "no kernel cache carried" in done.stdout
+    # a second call finds the package unpacked and does not need the pieces again; a kernel cache copied beside the
+    # pieces in an earlier call is unpacked into the cache folder
+    beside = tmp_path / "beside"
+    beside.mkdir()
+    (tmp_path / "cached").mkdir()
+    (tmp_path / "cached" / "warp").mkdir()
+    (tmp_path / "cached" / "warp" / "kernel.cubin").write_bytes(b"cubin")
+    with tarfile.open(beside / "warp_cache.part.00", "w:xz") as tar:
+        tar.add(tmp_path / "cached" / "warp", arcname="warp")
+    again = arms(repo, tmp_path, DRY_RUN="1", PIECES=str(beside), HOME=str(tmp_path / "home"))
     assert again.returncode == 0 and "already unpacked" in again.stdout, again.stdout + again.stderr
+    assert (tmp_path / "home" / ".cache" / "warp" / "kernel.cubin").read_bytes() == b"cubin"
 
 
 @pytest.mark.skipif(shutil.which("xz") is None, reason="the pieces and the results are packed with xz")
