@@ -5,9 +5,10 @@
 # fifty-fifth's first try stopped at the check: .gpu/SHA256 was not carried).
 #
 # Before it, one call per piece (a call carries 64 MiB with the tree): mkdir -p /tmp/gpu && cp .gpu/p55/piece.N /tmp/gpu/
-# (carry [".gpu/p55/piece.N"]; the kernel cache can go with the smallest piece the same way: cp
-# .gpu/warp_cache.part.00 /tmp/gpu/). Then, carrying .gpu/SHA256, the kernel cache and the run folder's two files
-# (carry [".gpu/SHA256", ".gpu/warp_cache.part.00", "runs/teacher_s55_A/checkpoint.pt", "runs/teacher_s55_A/progress.csv"]):
+# (carry [".gpu/p55/piece.N"]), the kernel cache with the smallest piece the same way (cp .gpu/warp_cache.part.00
+# /tmp/gpu/: tree, checkpoint, log and cache in one call were 63.6 of the 64 MiB in the fifty-fifth session). Then,
+# carrying .gpu/SHA256 and the run folder's two files
+# (carry [".gpu/SHA256", "runs/teacher_s55_A/checkpoint.pt", "runs/teacher_s55_A/progress.csv"]):
 #     ARMS="A: B:--horizon 64 --num-minibatches 16" TEACHER_RESUME=runs/teacher_s55_A TEACHER_MIN=17 \
 #         TEACHER_RATIO_TO="results/s55_entropy_ab_h100/ctrl_u2865_seed*" bash docs/gpu_arms.sh
 # then polls back to back: JOBS="/tmp/jobA:/tmp/repoA /tmp/jobB:/tmp/repoB" POLL_S=150 bash docs/gpu_poll.sh
