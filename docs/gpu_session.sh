@@ -49,8 +49,7 @@
 # re-split bigger ones: `cat part.* | split -b 17M -d -a 1 - piece.`, seven pieces; the SHA256 is unchanged), one per
 # call (the kernel cache beside the smallest), and .gpu/SHA256 and a run folder's checkpoint.pt and progress.csv (not
 # the whole folder) in the call that starts the session (44 + 15 + 2 MiB; docs/gpu_arms.sh's header). Keep the tree
-# small: a multi-set folder's reports need no
-# PNGs. More toss sets of several checkpoints at once, e.g. the novel objects' after the runs: docs/gpu_eval_sets.sh
+# small: a multi-set folder's reports need no PNGs. More toss sets of several checkpoints at once, e.g. the novel objects' after the runs: docs/gpu_eval_sets.sh
 # (a call brings back at most 8 files of $OUT: it packs every report into one).
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
