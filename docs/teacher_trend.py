@@ -16,31 +16,21 @@ Run from the repository root (CPU, seconds):
 """
 
 import argparse
-import csv
 import json
 import math
 import sys
 
 import numpy as np
 
+from plot_teacher_arms import binned_success as arms_binned_success, read_log  # noqa: E402 (docs/, beside this file)
 
-def binned_success(path: str, bin_updates: int, from_update: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(bin centre update, % caught, episodes) per bin of bin_updates updates after from_update."""
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("success_rate") not in ("", "nan", None)]
-    if not rows:
-        raise SystemExit(f"{path}: no rows with a success_rate (is it a train_teacher.py progress.csv?)")
-    update = np.array([float(r["update"]) for r in rows])
-    rate = np.array([float(r["success_rate"]) for r in rows])
-    episodes = np.array([float(r.get("episode/count") or 0.0) for r in rows])
-    centres, rates, counts = [], [], []
-    for lo in range(from_update, int(update.max()), bin_updates):
-        sel = (update > lo) & (update <= lo + bin_updates) & (episodes > 0)
-        if sel.any():
-            centres.append(lo + bin_updates / 2)
-            rates.append(100 * np.sum(rate[sel] * episodes[sel]) / np.sum(episodes[sel]))
-            counts.append(np.sum(episodes[sel]))
-    return np.array(centres), np.array(rates), np.array(counts)
+
+def binned_success(path: str, bin_updates: int, from_update: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """(bin centre update, % caught, mean episodes per bin) for bins of bin_updates logged updates after from_update,
+    each weighted by the episodes its updates finished (docs/plot_teacher_arms.py's bins)."""
+    log = read_log(path, from_update)
+    centres, rates = arms_binned_success(log, bin_updates)
+    return np.array(centres), 100 * np.array(rates), sum(log["episode/count"]) / max(1, len(centres))
 
 
 def fit(update: np.ndarray, success: np.ndarray, target: float) -> dict:
@@ -81,7 +71,7 @@ def main(argv: list[str] | None = None) -> dict:
            **fit(update, success, args.target)}
     sat, log = res["saturating"], res["logarithm"]
     print(f"{len(update)} bins of {args.bin} updates from {args.from_update}: {success[0]:.1f}% to {success[-1]:.1f}% "
-          f"(about {np.mean(episodes):,.0f} episodes a bin)")
+          f"(about {episodes:,.0f} episodes a bin)")
     print(f"  saturating exponential: plateau {sat['plateau']:.1f}%, tau {sat['tau_updates']:.0f} updates, "
           f"RMS {sat['rms_points']:.2f} points")
     reach = f"{args.target:g}% at update {log['target_at_update']:,.0f}" if log["target_at_update"] else "never rises"

@@ -21,10 +21,10 @@ def write_log(path, success_of_update, updates=range(1, 3001), episodes=2000, se
     rng = np.random.default_rng(seed)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["update", "env_steps", "success_rate", "episode/count"])
+        w.writerow(["update", "env_steps", "success_rate", "episode/count", "lr", "loss/kl"])
         for u in updates:
             p = success_of_update(u) / 100
-            w.writerow([u, u * 262144, rng.binomial(episodes, p) / episodes, episodes])
+            w.writerow([u, u * 262144, rng.binomial(episodes, p) / episodes, episodes, 3e-5, 0.01])
     return str(path)
 
 
@@ -46,9 +46,9 @@ def test_bins_weight_updates_by_their_episodes_and_too_few_bins_are_refused(tmp_
     path = tmp_path / "weighted.csv"
     with open(path, "w", newline="") as f:  # one bin: a busy update at 80% and a quiet one at 20%
         w = csv.writer(f)
-        w.writerow(["update", "success_rate", "episode/count"])
-        w.writerows([[1, 0.8, 900], [2, 0.2, 100], [3, "", 0]])
-    centres, rates, counts = teacher_trend.binned_success(str(path), bin_updates=10, from_update=0)
-    assert rates.tolist() == pytest.approx([74.0]) and counts.tolist() == [1000]
+        w.writerow(["update", "success_rate", "episode/count", "lr", "loss/kl"])
+        w.writerows([[1, 0.8, 900, 3e-5, 0.01], [2, 0.2, 100, 3e-5, 0.01], [3, "", 0, 3e-5, 0.01]])
+    centres, rates, episodes = teacher_trend.binned_success(str(path), bin_updates=10, from_update=0)
+    assert rates.tolist() == pytest.approx([74.0]) and episodes == 1000 and centres.tolist() == [1.5]
     with pytest.raises(SystemExit, match="too few to fit"):
         teacher_trend.main([str(path), "--from-update", "0", "--bin", "10"])
