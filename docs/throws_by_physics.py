@@ -118,6 +118,18 @@ def split(labels: list[str], bins: np.ndarray, success: np.ndarray) -> list[tupl
             if (bins == b).any()]
 
 
+def cross(rows: list[tuple[str, np.ndarray]], col_labels: list[str], col_bins: np.ndarray,
+          success: np.ndarray) -> dict[str, list[dict]]:
+    """Each row's (label, throw mask) caught and thrown in each column's bin, printed a line per row."""
+    cells = {}
+    for label, sel in rows:
+        cells[label] = [{"bin": col, "caught": int(success[sel & (col_bins == c)].sum()),
+                         "throws": int((sel & (col_bins == c)).sum())} for c, col in enumerate(col_labels)]
+        print(f"  {label:>10}: " + " | ".join(f"{100 * c['caught'] / c['throws']:3.0f}% ({c['throws']})"
+                                              if c["throws"] else "   -" for c in cells[label]))
+    return cells
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("reports", nargs="+", help="evaluate.py report folders (or results.json files) of one policy")
@@ -141,28 +153,15 @@ def main(argv: list[str] | None = None) -> dict:
                                         f"{100 * wilson(k, n)[1]:.0f}] of {n}" for label, k, n in cells))
     if args.by_object:
         labels, bins = key_bins(throws, args.by_object)  # the pooled bins, the same for every object
-        rows = {}
         print(f"by object and {args.by_object} (% caught, throws in brackets): " + " | ".join(labels))
-        for o in np.unique(throws["object"]):
-            name = names[o] if o < len(names) else str(o)
-            sel = throws["object"] == o
-            rows[name] = [{"bin": label, "caught": int(success[sel & (bins == b)].sum()),
-                           "throws": int((sel & (bins == b)).sum())} for b, label in enumerate(labels)]
-            print(f"  {name:>10}: " + " | ".join(f"{100 * c['caught'] / c['throws']:3.0f}% ({c['throws']})"
-                                                 if c["throws"] else "   -" for c in rows[name]))
-        table["by_object"] = {"key": args.by_object, "objects": rows}
+        rows = [(names[o] if o < len(names) else str(o), throws["object"] == o) for o in np.unique(throws["object"])]
+        table["by_object"] = {"key": args.by_object, "objects": cross(rows, labels, bins, success)}
     if args.by:
         (row_labels, row_bins), (col_labels, col_bins) = (key_bins(throws, k) for k in args.by)
-        cells = {}
         print(f"by {args.by[0]} (rows) and {args.by[1]} (columns), % caught, throws in brackets: "
               + " | ".join(col_labels))
-        for r, row in enumerate(row_labels):
-            sel = row_bins == r
-            cells[row] = [{"bin": col, "caught": int(success[sel & (col_bins == c)].sum()),
-                           "throws": int((sel & (col_bins == c)).sum())} for c, col in enumerate(col_labels)]
-            print(f"  {row:>10}: " + " | ".join(f"{100 * c['caught'] / c['throws']:3.0f}% ({c['throws']})"
-                                                if c["throws"] else "   -" for c in cells[row]))
-        table["by"] = {"rows": args.by[0], "columns": args.by[1], "cells": cells}
+        rows = [(label, row_bins == r) for r, label in enumerate(row_labels)]
+        table["by"] = {"rows": args.by[0], "columns": args.by[1], "cells": cross(rows, col_labels, col_bins, success)}
     if args.outcomes:
         labels, bins = key_bins(throws, args.outcomes)
         if "outcome" not in throws:
