@@ -1084,8 +1084,8 @@ def report_json(value, level: int = 0) -> str:
     """JSON of a report as json.dump(indent=1) writes it, but each list of numbers, strings or booleans on one line.
 
     A report lists every throw (results.json "throws", one list per field): one line per value made a 600-throw
-    report 8,800 lines and the tracked results' JSONs a quarter larger (15.1 MB against 12.2), and the working tree travels with every GPU call
-    (64 MiB in all). json.load reads both the same."""
+    report 8,800 lines and the tracked results' JSONs a quarter larger (15.1 MB against 12.2), and the working tree
+    travels with every GPU call (64 MiB in all). json.load reads both the same."""
     pad = " " * (level + 1)
     if isinstance(value, dict) and value:
         # keys as json writes them: a str as it is, True/None as "true"/"null", a number as its repr

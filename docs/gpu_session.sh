@@ -33,8 +33,9 @@
 #     JOB=/tmp/jobA COPY_TO=/tmp/repoA TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="..." setsid nohup bash docs/gpu_session.sh ... &
 #     JOB=/tmp/jobB COPY_TO=/tmp/repoB TEACHER_MIN=0 STUDENT_MIN=13 STUDENT_EXTRA="... --other" setsid nohup bash ... &
 # and poll both: each run's files are under its COPY_TO (runs/student/), its log under its JOB.
-# Teacher resumes share a card the same way (docs/gpu_arms.sh unpacks the carried package and starts them) (the fifty-first session's A/B of --desired-kl: three 8192-world resumes of
-# one run folder, 31,500 env-steps/s each, 94,600 together against 87,294 for one alone, 77.9 GB together: an H200;
+# Teacher resumes share a card the same way; docs/gpu_arms.sh unpacks the carried package and starts them (the
+# fifty-first session's A/B of --desired-kl: three 8192-world resumes of one run folder, 31,500 env-steps/s each,
+# 94,600 together against 87,294 for one alone, 77.9 GB together: an H200;
 # the fifty-third session's two, 46,500 each, 92,900 together, used 41,699 MiB, so two fit an H100, untried there;
 # one alone used 31,379 MiB in the fifty-second session), each with its own JOB,
 # COPY_TO and TEACHER_EXTRA, the same TEACHER_RESUME, e.g.
@@ -49,8 +50,9 @@
 # re-split bigger ones: `cat part.* | split -b 17M -d -a 1 - piece.`, seven pieces; the SHA256 is unchanged), one per
 # call (the kernel cache beside the smallest), and .gpu/SHA256 and a run folder's checkpoint.pt and progress.csv (not
 # the whole folder) in the call that starts the session (44 + 15 + 2 MiB; docs/gpu_arms.sh's header). Keep the tree
-# small: a multi-set folder's reports need no PNGs. More toss sets of several checkpoints at once, e.g. the novel objects' after the runs: docs/gpu_eval_sets.sh
-# (a call brings back at most 8 files of $OUT: it packs every report into one).
+# small: a multi-set folder's reports need no PNGs. More toss sets of several checkpoints at once, e.g. the novel
+# objects' after the runs: docs/gpu_eval_sets.sh (a call brings back at most 8 files of $OUT: it packs every report
+# into one).
 # The sizes are variables so the same script can be dry-run on a CPU with a few worlds:
 #     WORLDS=16 BENCH_WORLDS=8 PLAIN_WORLDS=8 BENCH_STEPS=4 UPDATE_ROWS=64 TEACHER_MIN=1.5 EVAL_ENVS=16 \
 #         EVAL_EPISODES=2 bash docs/gpu_session.sh
