@@ -82,7 +82,10 @@ for i in "${!names[@]}"; do
          SOLVER_BENCH="${SOLVER_BENCH:-0}" VIDEO="${VIDEO:-0}" NOVEL_EVAL="${NOVEL_EVAL:-0}" bash docs/gpu_session.sh)
     if [ "${DRY_RUN:-0}" = 1 ]; then echo "arm $n (dry run, in $base): $(printf '%q ' "${cmd[@]}")"; continue; fi
     [ "$i" -gt 0 ] && sleep "$ARM_GAP_S"
-    (cd "$base" && setsid nohup "${cmd[@]}" > "$JOB_ROOT/job$n.out" 2>&1 < /dev/null &)
+    # the redirections on the subshell, not on the command inside: a backgrounded "cd && cmd" list is a subshell of
+    # its own holding this script's stdout until the arm ends, so a caller that reads that stdout through a pipe
+    # ("| tail") waited for the arms (the fifty-sixth session's starting call ran into its 300-s limit so)
+    (cd "$base" && setsid nohup "${cmd[@]}" &) > "$JOB_ROOT/job$n.out" 2>&1 < /dev/null
     echo "arm $n started: TEACHER_EXTRA=\"${flags[$i]# }\", JOB=$JOB_ROOT/job$n"
     jobs_arg="$jobs_arg $JOB_ROOT/job$n:$JOB_ROOT/repo$n"
 done

@@ -9,8 +9,10 @@ with the tree, and one real arm resumes the committed teacher and is polled back
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import tarfile
+import time
 
 import pytest
 
@@ -119,3 +121,45 @@ def test_one_arm_resumes_the_committed_teacher_and_is_polled_back(repo, tmp_path
     progress = (tmp_path / "jobs" / "repoA" / "runs" / "teacher" / "progress.csv").read_text().splitlines()
     assert progress[-1].split(",")[0] == str(first + 1), progress[-1][:80]
     assert (out / "jobA.tgz").is_file()  # the poll brought the arm's log and progress back
+
+
+@pytest.mark.skipif(shutil.which("xz") is None or shutil.which("setsid") is None, reason="xz and setsid")
+def test_the_starting_call_returns_through_a_pipe_while_its_arms_run_on(tmp_path):
+    """A caller reading the call's output through a pipe (`bash docs/gpu_arms.sh | tail`) gets it back when the
+    call ends, not when the arms do: the fifty-sixth session's starting call waited on its arms into its 300-s limit,
+    its device time lost. Here each arm is a stand-in that records its pid and sleeps for a minute."""
+    repo = tmp_path / "repo"
+    (repo / "docs").mkdir(parents=True)
+    shutil.copy2(os.path.join(ROOT, "docs", "gpu_arms.sh"), repo / "docs")
+    (repo / "docs" / "gpu_session.sh").write_text('echo $$ > "$JOB.pid"; echo arm started; sleep 60\n')
+    (repo / "docs" / "gpu_poll.sh").write_text("echo polled\n")
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "fake_module.py").write_text("FAKE = 1\n")
+    (tmp_path / "pieces").mkdir()
+    with tarfile.open(tmp_path / "pieces" / "piece.0", "w:xz") as tar:
+        tar.add(tmp_path / "pkg" / "fake_module.py", arcname="fake_module.py")
+    (repo / ".gpu").mkdir()
+    digest = hashlib.sha256((tmp_path / "pieces" / "piece.0").read_bytes()).hexdigest()
+    (repo / ".gpu" / "SHA256").write_text(digest + "\n")
+    jobs = tmp_path / "jobs"
+    env = {**os.environ, "SITE": str(tmp_path / "site"), "PIECES": str(tmp_path / "pieces"), "JOB_ROOT": str(jobs),
+           "OUT": str(tmp_path / "out"), "ARMS": "A: B:--horizon 64", "ARM_GAP_S": "1"}
+    start = time.monotonic()
+    try:
+        done = subprocess.run(["bash", "-c", "bash docs/gpu_arms.sh 2>&1 | tail -n 20"], cwd=repo, env=env,
+                              capture_output=True, text=True, timeout=55)
+        elapsed = time.monotonic() - start
+        assert done.returncode == 0 and "arm B started" in done.stdout and "polled" in done.stdout, done.stdout
+        assert elapsed < 40, f"the call took {elapsed:.0f} s: it waited for its arms"
+        for arm in "AB":  # each arm still running after the call, its output in its own file
+            pid = int((jobs / f"job{arm}.pid").read_text())
+            os.kill(pid, 0)
+            assert "arm started" in (jobs / f"job{arm}.out").read_text()
+    finally:
+        for arm in "AB":
+            pid_file = jobs / f"job{arm}.pid"
+            if pid_file.exists():
+                try:
+                    os.killpg(int(pid_file.read_text()), signal.SIGTERM)  # setsid: the arm leads its own group
+                except ProcessLookupError:
+                    pass
