@@ -4,13 +4,16 @@
 # background, 20 s apart, and poll once. What the fifty-third to fifty-fifth sessions each wrote by hand (the
 # fifty-fifth's first try stopped at the check: .gpu/SHA256 was not carried).
 #
-# Before it, one call per piece (a call carries 64 MiB with the tree): mkdir -p /tmp/gpu && cp .gpu/p55/piece.N /tmp/gpu/
-# (carry [".gpu/p55/piece.N"]), the kernel cache with the smallest piece the same way (cp .gpu/warp_cache.part.00
-# /tmp/gpu/: tree, checkpoint, log and cache in one call were 63.6 of the 64 MiB in the fifty-fifth session). Then,
-# carrying .gpu/SHA256 and the run folder's two files
-# (carry [".gpu/SHA256", "runs/teacher_s55_A/checkpoint.pt", "runs/teacher_s55_A/progress.csv"]):
-#     ARMS="A: B:--horizon 64 --num-minibatches 16" TEACHER_RESUME=runs/teacher_s55_A TEACHER_MIN=17 \
-#         TEACHER_RATIO_TO="results/s55_entropy_ab_h100/ctrl_u2865_seed*" bash docs/gpu_arms.sh
+# Before it, one call per piece (a call carries 64 MiB with the tree, 48 MiB in the fifty-sixth session): mkdir -p
+# /tmp/gpu && cp .gpu/p56/piece.N /tmp/gpu/ (carry [".gpu/p56/piece.N"]), the kernel cache with the smallest piece the
+# same way (cp .gpu/warp_cache.part.00 /tmp/gpu/), and the run folder to resume staged in a call of its own (tree,
+# checkpoint and log together pass the 64 MiB since the fifty-sixth session):
+#     mkdir -p /tmp/gpu/runs/teacher_s56_B && cp runs/teacher_s56_B/* /tmp/gpu/runs/teacher_s56_B/
+# (carry ["runs/teacher_s56_B/checkpoint.pt", "runs/teacher_s56_B/progress.csv"]). Then, carrying .gpu/SHA256
+# (carry [".gpu/SHA256"]; the run folder is taken from the tree if there, else from /tmp/gpu):
+#     ARMS="A: B:--env.object-friction-rule object --env.object-solref authored" TEACHER_RESUME=runs/teacher_s56_B \
+#         TEACHER_MIN=18 TEACHER_RATIO_TO="results/s56_horizon_ab_h200/h64_u2959_seed*" bash docs/gpu_arms.sh
+# (not through a pipe before the fifty-sixth session's fix: a piped call waited for its arms)
 # then polls back to back: JOBS="/tmp/jobA:/tmp/repoA /tmp/jobB:/tmp/repoB" POLL_S=150 bash docs/gpu_poll.sh
 # (PYTHONPATH is not needed there), and the novel objects' sets with docs/gpu_eval_sets.sh (PYTHONPATH=$SITE).
 #
@@ -40,9 +43,12 @@ done
 [ ${#names[@]} -ge 1 ] || fail "ARMS names no arm"
 [ "$(printf '%s\n' "${names[@]}" | sort -u | wc -l)" = ${#names[@]} ] || fail "two arms share a name: $ARMS"
 resume=${TEACHER_RESUME:-}
+resume_from=.  # where the run folder is: in this call's tree, or staged beside the pieces by an earlier call
 if [ -n "$resume" ]; then
     ckpt=$resume; [ "${resume%.pt}" = "$resume" ] && ckpt=$resume/checkpoint.pt  # a run folder, else a checkpoint file
-    [ -f "$ckpt" ] || fail "TEACHER_RESUME=$resume: no $ckpt here (carry the run folder's checkpoint.pt and progress.csv)"
+    if [ ! -f "$ckpt" ] && [ -f "$PIECES/$ckpt" ]; then resume_from=$PIECES; fi
+    [ -f "$resume_from/$ckpt" ] || fail "TEACHER_RESUME=$resume: no $ckpt here or in $PIECES (carry the run folder's \
+checkpoint.pt and progress.csv, in this call or staged in an earlier one: mkdir -p $PIECES/$resume && cp $resume/* $PIECES/$resume/)"
 fi
 
 if [ -e "$SITE/.unpacked" ]; then echo "package already unpacked in $SITE"
@@ -72,7 +78,10 @@ command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.total,me
 # the arms run from a copy of this tree (the next call's tree replaces this one), the run folder to resume included
 base=$JOB_ROOT/repoP
 rm -rf "$base" && mkdir -p "$base" && tar c --exclude=./.gpu --exclude=./runs . | tar x -C "$base" || fail "copying the tree"
-if [ -n "$resume" ] && [ "${resume#runs/}" != "$resume" ]; then mkdir -p "$base/$(dirname "$resume")" && cp -r "$resume" "$base/$resume"; fi
+if [ -n "$resume" ] && [ "${resume#runs/}" != "$resume" ]; then
+    mkdir -p "$base/$(dirname "$resume")" && cp -r "$resume_from/$resume" "$base/$resume" || fail "copying the run folder"
+    echo "run folder $resume from $resume_from"
+fi
 jobs_arg=""
 for i in "${!names[@]}"; do
     n=${names[$i]}

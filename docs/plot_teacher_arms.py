@@ -1,9 +1,11 @@
-"""Teacher runs side by side (an A/B of resumes from one checkpoint): training success, lr and KL against updates.
+"""Teacher runs side by side (an A/B of resumes from one checkpoint): training success, lr and KL against updates
+(or, --x env_steps, against env-steps: arms whose updates differ in size, such as --horizon 64 against 32).
 
 Each run's training success is the share of its finished training episodes caught, pooled over bins of --bin
 updates weighted by the episodes each update finished (a plain mean of per-update rates over-weights updates that
 finish few episodes, such as the first ones after a start). Printed per run: the binned rates, the rate over the last
---last updates with its episode count, and a least-squares slope of the binned rates in points per 100 updates.
+--last updates with its episode count, and a least-squares slope of the binned rates in points per 100 updates (per
+100 M env-steps with --x env_steps).
 
 Run from the repository root (CPU, seconds):
     python docs/plot_teacher_arms.py --from-update 2112 --to-update 2238 --out docs/teacher_kl_ab.png \
@@ -42,11 +44,11 @@ def read_log(path: str, from_update: int, to_update: int | None = None,
     return {k: [float(r[k]) if r[k] else float("nan") for r in keep] for k in columns}
 
 
-def binned_success(log: dict[str, list[float]], width: int) -> tuple[list[float], list[float]]:
-    """(mid-bin update, episode-weighted success) for consecutive bins of `width` logged updates."""
+def binned_success(log: dict[str, list[float]], width: int, x: str = "update") -> tuple[list[float], list[float]]:
+    """(mid-bin x, episode-weighted success) for consecutive bins of `width` logged updates; x a logged column."""
     mids, rates = [], []
     for start in range(0, len(log["update"]), width):
-        ups, sr, n = (log[k][start:start + width] for k in ("update", "success_rate", "episode/count"))
+        ups, sr, n = (log[k][start:start + width] for k in (x, "success_rate", "episode/count"))
         if sum(n) > 0:
             mids.append(sum(ups) / len(ups))
             rates.append(sum(s * c for s, c in zip(sr, n)) / sum(n))
@@ -70,37 +72,46 @@ def main(argv=None) -> None:
     p.add_argument("--last", type=int, default=50, help="updates of the closing rate")
     p.add_argument("--panel", action="append", default=[], metavar="COLUMN", help="one more panel: this progress.csv "
                    "column against updates, e.g. loss/bounds or policy/std (repeatable)")
+    p.add_argument("--x", choices=("update", "env_steps"), default="update", help="the horizontal axis: updates, or "
+                   "env-steps in millions (arms whose updates differ in size)")
     p.add_argument("--skip", type=int, default=16, help="updates after --from-update left out of the slope (the "
                    "first episodes of a start are its early failures)")
     args = p.parse_args(argv)
     if args.bin < 1 or args.last < 1 or args.skip < 0:
         p.error("--bin and --last must be >= 1, --skip >= 0")
-    runs = [(label, read_log(path, args.from_update, args.to_update, tuple(args.panel)))
+    extra = tuple(args.panel) + ((args.x,) if args.x != "update" else ())
+    runs = [(label, read_log(path, args.from_update, args.to_update, extra))
             for label, path in label_csv_pairs(p, args.runs)]
+    for _, log in runs:  # env-steps in millions; updates as they are
+        if args.x == "env_steps":
+            log["env_steps"] = [v / 1e6 for v in log["env_steps"]]
+    x_label, slope_unit = (("update", "updates") if args.x == "update" else ("env-steps, millions", "M env-steps"))
 
     fig, axes = plt.subplots(1, 3 + len(args.panel), figsize=(5 * (3 + len(args.panel)), 4))
     ax_success, ax_lr, ax_kl, *ax_extra = axes
     for label, log in runs:
-        mids, rates = binned_success(log, args.bin)
+        xs = log[args.x]
+        mids, rates = binned_success(log, args.bin, args.x)
         ax_success.plot(mids, [100 * r for r in rates], marker="o", label=label)
-        ax_lr.plot(log["update"], log["lr"], label=label)
-        ax_kl.plot(log["update"], log["loss/kl"], lw=0.8, label=label)
+        ax_lr.plot(xs, log["lr"], label=label)
+        ax_kl.plot(xs, log["loss/kl"], lw=0.8, label=label)
         for ax, column in zip(ax_extra, args.panel):
-            ax.plot(log["update"], log[column], lw=0.8, label=label)
+            ax.plot(xs, log[column], lw=0.8, label=label)
         tail = slice(-args.last, None)
         n_last = sum(log["episode/count"][tail])
         rate_last = sum(s * c for s, c in zip(log["success_rate"][tail], log["episode/count"][tail])) / n_last
-        fit = [(m, r) for m, r in zip(mids, rates) if m > args.from_update + args.skip]
+        skip_to = xs[min(args.skip, len(xs)) - 1] if args.skip else -float("inf")  # the x of the last update skipped
+        fit = [(m, r) for m, r in zip(mids, rates) if m > skip_to]
         slope = slope_per_100([m for m, _ in fit], [100 * r for _, r in fit]) if len(fit) > 1 else float("nan")
         print(f"{label}: updates {int(log['update'][0])}-{int(log['update'][-1])}; by {args.bin}: "
               + " ".join(f"{100 * r:.1f}" for r in rates)
               + f"; last {args.last}: {100 * rate_last:.2f}% of {int(n_last)} episodes; "
-              f"slope {slope:+.2f} points/100 updates")
-    ax_success.set(xlabel="update", ylabel=f"training success, % (episode-weighted, bins of {args.bin})")
-    ax_lr.set(xlabel="update", ylabel="learning rate", yscale="log")
-    ax_kl.set(xlabel="update", ylabel="KL(old || new) per update", yscale="log")
+              f"slope {slope:+.2f} points/100 {slope_unit}")
+    ax_success.set(xlabel=x_label, ylabel=f"training success, % (episode-weighted, bins of {args.bin} updates)")
+    ax_lr.set(xlabel=x_label, ylabel="learning rate", yscale="log")
+    ax_kl.set(xlabel=x_label, ylabel="KL(old || new) per update", yscale="log")
     for ax, column in zip(ax_extra, args.panel):
-        ax.set(xlabel="update", ylabel=column)
+        ax.set(xlabel=x_label, ylabel=column)
     save_figure(fig, axes, args.out)
 
 

@@ -8,7 +8,8 @@ bin's finished episodes caught, weighted as docs/plot_teacher_arms.py weights th
     a logarithm                success = a + b * ln(update)              (no plateau: every target comes, late)
 
 and prints each fit's residual (points), the exponential's plateau and the update at which the logarithm reaches
---target. Both are extrapolations of one run under one recipe: the one that fits better says which question to
+--target. The updates are counted in the recipe's (8192 worlds x 32 steps, 262,144 env-steps; --x env_steps, the
+default): a resume at --horizon 64 logs updates of twice as many, which count twice (--x update counts them as logged). Both are extrapolations of one run under one recipe: the one that fits better says which question to
 ask next, not what a changed recipe would reach. With --out, the bins and both curves as a PNG.
 
 Run from the repository root (CPU, seconds):
@@ -25,12 +26,18 @@ import numpy as np
 from plot_teacher_arms import binned_success as arms_binned_success, read_log  # noqa: E402 (docs/, beside this file)
 
 
-def binned_success(path: str, bin_updates: int, from_update: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """(bin centre update, % caught, mean episodes per bin) for bins of bin_updates logged updates after from_update,
-    each weighted by the episodes its updates finished (docs/plot_teacher_arms.py's bins)."""
-    log = read_log(path, from_update)
-    centres, rates = arms_binned_success(log, bin_updates)
-    return np.array(centres), 100 * np.array(rates), sum(log["episode/count"]) / max(1, len(centres))
+RECIPE_UPDATE_ENV_STEPS = 8192 * 32  # one update of the recipe: worlds x horizon
+
+
+def binned_success(path: str, bin_updates: int, from_update: int, x: str = "update",
+                   to_update: int | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """(bin centre, % caught, mean episodes per bin) for bins of bin_updates logged updates after from_update, each
+    weighted by the episodes its updates finished (docs/plot_teacher_arms.py's bins), up to to_update. The centre is in
+    logged updates (x "update") or in the recipe's updates of RECIPE_UPDATE_ENV_STEPS (x "env_steps")."""
+    log = read_log(path, from_update, to_update, extra=(x,) if x != "update" else ())
+    centres, rates = arms_binned_success(log, bin_updates, x)
+    scale = RECIPE_UPDATE_ENV_STEPS if x == "env_steps" else 1
+    return np.array(centres) / scale, 100 * np.array(rates), sum(log["episode/count"]) / max(1, len(centres))
 
 
 def fit(update: np.ndarray, success: np.ndarray, target: float) -> dict:
@@ -57,16 +64,22 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("progress", help="a train_teacher.py progress.csv (e.g. docs/teacher_progress.csv)")
     parser.add_argument("--from-update", type=int, default=1100, help="fit the bins after this update (the committed "
                         "run's curricula were complete and its physics step today's from update 1081)")
-    parser.add_argument("--bin", type=int, default=50, help="updates per bin")
+    parser.add_argument("--to-update", type=int, default=None, help="fit the bins up to this update (an earlier "
+                        "session's fit from a log that has grown since)")
+    parser.add_argument("--bin", type=int, default=50, help="logged updates per bin")
+    parser.add_argument("--x", choices=("env_steps", "update"), default="env_steps", help="count updates by their "
+                        "env-steps in the recipe's updates of 262,144 (a --horizon 64 update counts twice), or as "
+                        "logged")
     parser.add_argument("--target", type=float, default=87.0, help="success in %% to ask the fits about")
     parser.add_argument("--out", help="a PNG of the bins and both curves")
     parser.add_argument("--json", help="write the fits as JSON here")
     args = parser.parse_args(argv)
-    update, success, episodes = binned_success(args.progress, args.bin, args.from_update)
+    update, success, episodes = binned_success(args.progress, args.bin, args.from_update, args.x, args.to_update)
     if len(update) < 4:  # three parameters
         raise SystemExit(f"{len(update)} bins after update {args.from_update}: too few to fit (lower --from-update or "
                          "--bin)")
-    res = {"progress": args.progress, "from_update": args.from_update, "bin": args.bin, "target": args.target,
+    res = {"progress": args.progress, "from_update": args.from_update, "bin": args.bin, "x": args.x,
+           "target": args.target,
            "bins": len(update), "last_update": float(update[-1] + args.bin / 2), "last_bin_success": float(success[-1]),
            **fit(update, success, args.target)}
     sat, log = res["saturating"], res["logarithm"]
@@ -90,7 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
                 label=f"logarithm: {reach} (RMS {log['rms_points']:.2f})")
         ax.axhline(args.target, color="grey", ls=":", lw=1)
         ax.axvline(update[-1], color="grey", ls="--", lw=0.8)
-        ax.set_xlabel("update (8192 worlds x 32 steps each)")
+        ax.set_xlabel("update (8192 worlds x 32 steps each)" if args.x == "env_steps" else "update, as logged")
         ax.set_ylabel("training success, %")
         ax.set_title("the committed teacher's run: two extrapolations", fontsize=10)
         ax.grid(alpha=0.3)

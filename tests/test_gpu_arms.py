@@ -105,6 +105,28 @@ def test_arms_split_as_written_and_the_run_folder_travels_with_the_tree(repo, tm
     assert (tmp_path / "home" / ".cache" / "warp" / "kernel.cubin").read_bytes() == b"cubin"
 
 
+@pytest.mark.skipif(shutil.which("xz") is None, reason="the pieces are unpacked with xz")
+def test_a_run_folder_staged_beside_the_pieces_is_resumed_from_there(repo, tmp_path):
+    """Since the tracked tree passed 48 MiB, the tree, a 15-MB checkpoint and its log no longer fit one call: an earlier
+    call stages the run folder beside the pieces, and the starting call takes it from there into the arms' tree."""
+    pieces = tmp_path / "pieces"
+    shutil.copytree(repo / "pieces", pieces)
+    staged = pieces / "runs" / "teacher_staged"
+    staged.mkdir(parents=True)
+    shutil.copy2(repo / "repo" / "checkpoints" / "teacher.pt", staged / "checkpoint.pt")
+    (staged / "progress.csv").write_text("update\n1\n")
+    assert not (repo / "repo" / "runs" / "teacher_staged").exists()
+    done = arms(repo, tmp_path, DRY_RUN="1", PIECES=str(pieces), TEACHER_RESUME="runs/teacher_staged")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f"run folder runs/teacher_staged from {pieces}" in done.stdout
+    copied = tmp_path / "jobs" / "repoP" / "runs" / "teacher_staged"
+    assert (copied / "checkpoint.pt").read_bytes() == (staged / "checkpoint.pt").read_bytes()
+    assert (copied / "progress.csv").read_text() == "update\n1\n"
+    shutil.rmtree(staged)  # neither in the tree nor staged: refused, naming both places
+    done = arms(repo, tmp_path, DRY_RUN="1", PIECES=str(pieces), TEACHER_RESUME="runs/teacher_staged")
+    assert done.returncode == 2 and f"or in {pieces}" in done.stderr, done.stderr
+
+
 @pytest.mark.skipif(shutil.which("xz") is None, reason="the pieces and the results are packed with xz")
 def test_one_arm_resumes_the_committed_teacher_and_is_polled_back(repo, tmp_path):
     committed = repo / "repo" / "checkpoints" / "teacher.pt"

@@ -163,6 +163,30 @@ def test_teacher_arms_weigh_each_update_by_the_episodes_it_finished(tmp_path, ca
         plot_teacher_arms.read_log(str(bad), from_update=0)
 
 
+def test_teacher_arms_of_different_update_sizes_meet_on_env_steps(tmp_path, capsys):
+    """--x env_steps: an arm at --horizon 64 (twice the env-steps an update) beside the recipe's is drawn and its slope
+    measured against env-steps, so two arms that learn alike per env-step show the same slope."""
+    import plot_teacher_arms
+    logs = {}
+    for name, per_update in (("h32", 262144), ("h64", 524288)):
+        rows = ["update,env_steps,success_rate,episode/count,lr,loss/kl"]
+        for i in range(1, 65):  # success rises 1 point per 10 M env-steps in both
+            steps = 100_000_000 + i * per_update
+            rows.append(f"{100 + i},{steps},{0.5 + (steps - 100_000_000) / 1e9:.6f},1000,3e-5,0.01")
+        logs[name] = tmp_path / f"{name}.csv"
+        logs[name].write_text("\n".join(rows) + "\n")
+    plot_teacher_arms.main(["--from-update", "100", "--x", "env_steps", "--bin", "8", "--skip", "0", "--out",
+                            str(tmp_path / "x.png")] + [f"{n}={p}" for n, p in logs.items()])
+    printed = capsys.readouterr().out.splitlines()
+    slopes = [float(line.split("slope ")[1].split()[0]) for line in printed if "slope" in line]
+    assert slopes == pytest.approx([10.0, 10.0], abs=1e-3) and all("M env-steps" in ln for ln in printed[:2])
+    plot_teacher_arms.main(["--from-update", "100", "--bin", "8", "--skip", "0", "--out", str(tmp_path / "u.png")]
+                           + [f"{n}={p}" for n, p in logs.items()])
+    per_update = [float(line.split("slope ")[1].split()[0]) for line in capsys.readouterr().out.splitlines()
+                  if "slope" in line]
+    assert per_update[1] == pytest.approx(2 * per_update[0], rel=1e-3)  # per logged update the h64 arm looks faster
+
+
 def test_ratio_pairs_throw_by_throw_where_both_reports_list_their_throws(tmp_path, capsys):
     """evaluate.py --paired-tosses reports list each throw's outcome by its launch index: the ratio then also gives
     the difference of the rates with the paired interval, from the throws one policy alone caught, which is
