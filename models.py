@@ -636,6 +636,24 @@ def _check_plain(obj: Any, where: str) -> None:
                     "only tensors, numbers, strings, None, lists/tuples and dicts (so weights_only loading works)")
 
 
+RUN_CHECKPOINT = "checkpoint.pt"  # a run folder's own checkpoint, rewritten as the run goes
+
+
+def run_dir_for(resume: str | None, log_dir: str, name: str, prefix: str) -> str:
+    """Where a run writes. A fresh run: log_dir/name (else prefix_<time>). A resume of a run folder's checkpoint.pt:
+    that folder, whose log and curves go on. A resume of any other file (a committed or copied checkpoint such as
+    checkpoints/teacher.pt): a new log_dir/prefix_<time>, so the file and its folder are left as they are; not
+    log_dir/name, since a resume's name is the saved run's and that folder may hold another run."""
+    if resume is not None and os.path.basename(resume) == RUN_CHECKPOINT:
+        return os.path.dirname(os.path.abspath(resume))
+    stamp = time.strftime(f"{prefix}_%Y%m%d-%H%M%S")
+    run_dir = broadcast_object(os.path.join(log_dir, stamp if resume is not None or not name else name))  # rank 0's
+    if resume is not None and is_main():
+        print(f"note: {resume} is not a run folder's {RUN_CHECKPOINT}: the resumed run writes to {run_dir} (its log "
+              "and curves start there; the counters and curricula continue)", file=sys.stderr)
+    return run_dir
+
+
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> None:
     """Write payload to path atomically: a temp file in the same directory, fsync, then os.replace.
 

@@ -55,7 +55,7 @@ import torch.nn as nn
 from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, dataclass_from_dict, gaussian_log_prob, init_distributed, load_policy, is_main, load_checkpoint,
-                    load_state_checked, reset_hidden, restore_rng_state, save_checkpoint)
+                    load_state_checked, reset_hidden, restore_rng_state, run_dir_for, save_checkpoint)
 from env import CatchEnvCfg
 from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
@@ -655,8 +655,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     if slimmed and main_rank:
         print(f"WARNING: {cfg.resume} holds no {' or '.join(slimmed)} state (a slimmed checkpoint): "
               f"{'; '.join(restarts[k] for k in slimmed)}; the weights, counters and curves continue", file=sys.stderr)
-    run_dir = os.path.dirname(os.path.abspath(cfg.resume)) if resume else \
-        broadcast_object(os.path.join(cfg.log_dir, cfg.name or time.strftime("student_%Y%m%d-%H%M%S")))
+    run_dir = run_dir_for(cfg.resume if resume else None, cfg.log_dir, cfg.name, "student")
     if main_rank:
         os.makedirs(run_dir, exist_ok=True)
         with open(os.path.join(run_dir, "config.json"), "w") as f:

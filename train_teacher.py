@@ -39,7 +39,7 @@ from env import BLOWUP_CAUSES, CatchEnvCfg, saved_env_cfg
 from models import (shutdown_distributed, TEACHER_FORMAT, ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
                     all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state, config_from_args,
                     dataclass_from_dict, init_distributed, is_main, load_checkpoint, load_state_checked, reset_hidden,
-                    restore_rng_state, save_checkpoint, world_size)
+                    restore_rng_state, run_dir_for, save_checkpoint, world_size)
 
 
 @dataclass
@@ -670,11 +670,7 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
         missing = [k for k in restarts if k not in resume]
         print(f"WARNING: {cfg.resume} holds no {' or '.join(missing)} state (a slimmed checkpoint): "
               f"{' and '.join(restarts[k] for k in missing)}; the counters, curricula and curves continue", file=sys.stderr)
-    if resume is not None:
-        run_dir = os.path.dirname(os.path.abspath(cfg.resume))
-    else:
-        run_dir = os.path.join(cfg.log_dir, cfg.name or time.strftime("teacher_%Y%m%d-%H%M%S"))
-        run_dir = broadcast_object(run_dir)  # the time stamp of rank 0
+    run_dir = run_dir_for(cfg.resume if resume is not None else None, cfg.log_dir, cfg.name, "teacher")
     if main_rank:
         os.makedirs(run_dir, exist_ok=True)
         write_run_info(run_dir, cfg)

@@ -780,7 +780,8 @@ def test_train_with_the_ppo_term_logs_it_and_resumes(depth_env_small, tmp_path, 
                      env=env, teacher=teacher, teacher_payload=payload)
     assert third["update"] == 4 and "holds no optimizer or critic_optimizer state" in capsys.readouterr().err
     # a fresh Adam warms up again from the resume: the first update after it at lr/100, not at the run's lr
-    with open(os.path.join(slim_dir, "progress.csv"), newline="") as f:
+    assert sorted(os.listdir(slim_dir)) == ["student.pt"]  # the run went to a folder of its own
+    with open(os.path.join(third["run_dir"], "progress.csv"), newline="") as f:
         assert float(list(csv.DictReader(f))[-1]["lr"]) == pytest.approx(0.01 * cfg.lr)
     assert load_checkpoint(third["checkpoint"])["lr_warmup_from"] == 3
     assert {"optimizer", "critic_optimizer"} <= set(load_checkpoint(third["checkpoint"]))  # a run's own: whole again

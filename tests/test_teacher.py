@@ -372,7 +372,10 @@ def test_resume_from_a_slimmed_checkpoint_continues_with_a_fresh_optimiser(tiny_
     slim["lr"] = 3e-5  # the KL-adapted lr the run stopped at (fixed schedule below: it must stay exactly there)
     save_checkpoint(str(slim_path), slim)
     capsys.readouterr()
-    second = tt.train(dataclasses.replace(cfg, max_updates=3, resume=str(slim_path), lr_schedule="fixed"), env=tiny_env)
+    # (no staggered first throws: with them the one resumed update of 4 worlds x 8 steps can see every world still
+    # waiting for its throw, no step for the actor to learn from, as when this test ran right after the one above)
+    second = tt.train(dataclasses.replace(cfg, max_updates=3, resume=str(slim_path), lr_schedule="fixed",
+                                          stagger_first_throws=False), env=tiny_env)
     err = capsys.readouterr().err
     assert "holds no optimizer or rng state" in err and "its saved lr 3e-05" in err
     assert second["update"] == 3 and second["env_steps"] == 3 * cfg.horizon * cfg.num_envs
@@ -382,6 +385,31 @@ def test_resume_from_a_slimmed_checkpoint_continues_with_a_fresh_optimiser(tiny_
     assert payload["optimizer"]["param_groups"][0]["lr"] == payload["lr"] == 3e-5  # not cfg.lr's 5e-4
     moved = [k for k, v in payload["agent"].items() if v.is_floating_point() and not torch.equal(v, full["agent"][k])]
     assert "action_mean.weight" in moved  # it trained from the saved weights
+
+
+def test_resuming_a_committed_checkpoint_writes_a_new_run_folder_and_leaves_the_file_alone(tiny_env, tmp_path, capsys,
+                                                                                              request):
+    """`--resume checkpoints/teacher.pt` (a file not named checkpoint.pt) trains on into a new, time-stamped run folder
+    under --log-dir: the committed file and its folder stay as they were (before, the run was written into
+    checkpoints/), and so does the run folder of the saved run's name."""
+    env_state = tiny_env.state_dict()
+    request.addfinalizer(lambda: tiny_env.load_state_dict(env_state))
+    first = tt.train(small_cfg(tmp_path, max_updates=1), env=tiny_env)
+    committed = tmp_path / "committed"
+    committed.mkdir()
+    full = load_checkpoint(first["checkpoint"], "cpu", tt.CHECKPOINT_KEYS)
+    save_checkpoint(str(committed / "teacher.pt"), {k: v for k, v in full.items() if k not in ("optimizer", "rng")})
+    before = (committed / "teacher.pt").read_bytes()
+    capsys.readouterr()
+    first_run = sorted(os.listdir(first["run_dir"]))
+    second = tt.train(small_cfg(tmp_path, max_updates=2, resume=str(committed / "teacher.pt")), env=tiny_env)
+    assert "the resumed run writes to" in capsys.readouterr().err
+    assert os.path.basename(second["run_dir"]).startswith("teacher_") and second["update"] == 2
+    assert os.path.dirname(second["run_dir"]) == str(tmp_path) and second["run_dir"] != first["run_dir"]
+    assert sorted(os.listdir(committed)) == ["teacher.pt"] and (committed / "teacher.pt").read_bytes() == before
+    assert sorted(os.listdir(first["run_dir"])) == first_run  # the saved run's own folder ("test") untouched
+    rows = (Path(second["run_dir"]) / "progress.csv").read_text().splitlines()
+    assert rows[-1].split(",")[0] == "2"  # the counters continued from the file's update 1
 
 
 # ----------------------------------------------------------------------------------------------------------------------
