@@ -9,8 +9,9 @@ bin's finished episodes caught, weighted as docs/plot_teacher_arms.py weights th
 
 and prints each fit's residual (points), the exponential's plateau and the update at which the logarithm reaches
 --target. The updates are counted in the recipe's (8192 worlds x 32 steps, 262,144 env-steps; --x env_steps, the
-default): a resume at --horizon 64 logs updates of twice as many, which count twice (--x update counts them as logged). Both are extrapolations of one run under one recipe: the one that fits better says which question to
-ask next, not what a changed recipe would reach. With --out, the bins and both curves as a PNG.
+default): a resume at --horizon 64 logs updates of twice as many, which count twice (--x update counts them as
+logged). Both are extrapolations of one run under one recipe: the one that fits better says which question to ask
+next, not what a changed recipe would reach. With --out, the bins and both curves as a PNG.
 
 Run from the repository root (CPU, seconds):
     python docs/teacher_trend.py docs/teacher_progress.csv --from-update 1100 --out docs/teacher_trend.png

@@ -47,7 +47,8 @@ def test_bins_weight_updates_by_their_episodes_and_too_few_bins_are_refused(tmp_
     with open(path, "w", newline="") as f:  # one bin: a busy update at 80% and a quiet one at 20%
         w = csv.writer(f)
         w.writerow(["update", "env_steps", "success_rate", "episode/count", "lr", "loss/kl"])
-        w.writerows([[1, 262144, 0.8, 900, 3e-5, 0.01], [2, 524288, 0.2, 100, 3e-5, 0.01], [3, 786432, "", 0, 3e-5, 0.01]])
+        w.writerows([[1, 262144, 0.8, 900, 3e-5, 0.01], [2, 524288, 0.2, 100, 3e-5, 0.01],
+                     [3, 786432, "", 0, 3e-5, 0.01]])
     centres, rates, episodes = teacher_trend.binned_success(str(path), bin_updates=10, from_update=0)
     assert rates.tolist() == pytest.approx([74.0]) and episodes == 1000 and centres.tolist() == [1.5]
     with pytest.raises(SystemExit, match="too few to fit"):
