@@ -149,7 +149,7 @@ def test_one_arm_resumes_the_committed_teacher_and_is_polled_back(repo, tmp_path
 def test_the_starting_call_returns_through_a_pipe_while_its_arms_run_on(tmp_path):
     """A caller reading the call's output through a pipe (`bash docs/gpu_arms.sh | tail`) gets it back when the
     call ends, not when the arms do: the fifty-sixth session's starting call waited on its arms into its 300-s limit,
-    its device time lost. Here each arm is a stand-in that records its pid and sleeps for a minute."""
+    its printed output lost. Here each arm is a stand-in that records its pid and sleeps for a minute."""
     repo = tmp_path / "repo"
     (repo / "docs").mkdir(parents=True)
     shutil.copy2(os.path.join(ROOT, "docs", "gpu_arms.sh"), repo / "docs")
