@@ -21,6 +21,23 @@ from models import load_checkpoint
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def fake_package(root, tree) -> None:
+    """A package of one module (fake_module.py) in two pieces under root/pieces and its SHA256 in tree/.gpu/, as the
+    pieces' calls and .gpu/SHA256 leave them on a lent machine."""
+    (root / "pkg").mkdir()
+    (root / "pkg" / "fake_module.py").write_text("FAKE = 1\n")
+    package = root / "package.tar.xz"
+    with tarfile.open(package, "w:xz") as tar:
+        tar.add(root / "pkg" / "fake_module.py", arcname="fake_module.py")
+    pieces = root / "pieces"
+    pieces.mkdir()
+    data = package.read_bytes()
+    (pieces / "piece.0").write_bytes(data[: len(data) // 2])
+    (pieces / "piece.1").write_bytes(data[len(data) // 2:])
+    (tree / ".gpu").mkdir()
+    (tree / ".gpu" / "SHA256").write_text(hashlib.sha256(data).hexdigest() + "\n")
+
+
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
     """A copy of the working tree (tracked and untracked-not-ignored files, as a lent machine gets it) with a fake
@@ -35,18 +52,7 @@ def repo(tmp_path_factory):
             dst = copy / f.decode()
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst)
-    (root / "pkg").mkdir()
-    (root / "pkg" / "fake_module.py").write_text("FAKE = 1\n")
-    package = root / "package.tar.xz"
-    with tarfile.open(package, "w:xz") as tar:
-        tar.add(root / "pkg" / "fake_module.py", arcname="fake_module.py")
-    pieces = root / "pieces"
-    pieces.mkdir()
-    data = package.read_bytes()
-    (pieces / "piece.0").write_bytes(data[: len(data) // 2])
-    (pieces / "piece.1").write_bytes(data[len(data) // 2:])
-    (copy / ".gpu").mkdir()
-    (copy / ".gpu" / "SHA256").write_text(hashlib.sha256(data).hexdigest() + "\n")
+    fake_package(root, copy)
     return root
 
 
@@ -155,14 +161,7 @@ def test_the_starting_call_returns_through_a_pipe_while_its_arms_run_on(tmp_path
     shutil.copy2(os.path.join(ROOT, "docs", "gpu_arms.sh"), repo / "docs")
     (repo / "docs" / "gpu_session.sh").write_text('echo $$ > "$JOB.pid"; echo arm started; sleep 60\n')
     (repo / "docs" / "gpu_poll.sh").write_text("echo polled\n")
-    (tmp_path / "pkg").mkdir()
-    (tmp_path / "pkg" / "fake_module.py").write_text("FAKE = 1\n")
-    (tmp_path / "pieces").mkdir()
-    with tarfile.open(tmp_path / "pieces" / "piece.0", "w:xz") as tar:
-        tar.add(tmp_path / "pkg" / "fake_module.py", arcname="fake_module.py")
-    (repo / ".gpu").mkdir()
-    digest = hashlib.sha256((tmp_path / "pieces" / "piece.0").read_bytes()).hexdigest()
-    (repo / ".gpu" / "SHA256").write_text(digest + "\n")
+    fake_package(tmp_path, repo)
     jobs = tmp_path / "jobs"
     env = {**os.environ, "SITE": str(tmp_path / "site"), "PIECES": str(tmp_path / "pieces"), "JOB_ROOT": str(jobs),
            "OUT": str(tmp_path / "out"), "ARMS": "A: B:--horizon 64", "ARM_GAP_S": "1"}
