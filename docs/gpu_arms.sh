@@ -4,15 +4,18 @@
 # background, 20 s apart, and poll once. What the fifty-third to fifty-fifth sessions each wrote by hand (the
 # fifty-fifth's first try stopped at the check: .gpu/SHA256 was not carried).
 #
-# Before it, one call per piece (a call carries 64 MiB with the tree, 48 MiB in the fifty-sixth session): mkdir -p
-# /tmp/gpu && cp .gpu/p56/piece.N /tmp/gpu/ (carry [".gpu/p56/piece.N"]), the kernel cache with the smallest piece the
-# same way (cp .gpu/warp_cache.part.00 /tmp/gpu/), and the run folder to resume staged in a call of its own (tree,
-# checkpoint and log together pass the 64 MiB since the fifty-sixth session):
-#     mkdir -p /tmp/gpu/runs/teacher_s56_B && cp runs/teacher_s56_B/* /tmp/gpu/runs/teacher_s56_B/
-# (carry ["runs/teacher_s56_B/checkpoint.pt", "runs/teacher_s56_B/progress.csv"]). Then, carrying .gpu/SHA256
-# (carry [".gpu/SHA256"]; the run folder is taken from the tree if there, else from /tmp/gpu):
-#     ARMS="A: B:--env.object-friction-rule object --env.object-solref authored" TEACHER_RESUME=runs/teacher_s56_B \
-#         TEACHER_MIN=18 TEACHER_RATIO_TO="results/s56_horizon_ab_h200/h64_u2959_seed*" bash docs/gpu_arms.sh
+# Before it, one call per piece (a call carries 64 MiB with the tree: 48 MiB in the fifty-sixth session, 41 MiB
+# after the fifty-seventh's docs/shrink_pngs.py): mkdir -p /tmp/gpu && cp .gpu/p56/piece.N /tmp/gpu/ (carry
+# [".gpu/p56/piece.N"]), the kernel cache with the smallest piece the same way (cp .gpu/warp_cache.part.00
+# /tmp/gpu/), and the run folder to resume staged in a call of its own (tree, checkpoint and log together passed the
+# 64 MiB in the fifty-sixth and fifty-seventh sessions; the fifty-seventh's tree and 15-MB checkpoint alone were
+# refused too, and it resumed the slimmed checkpoints/teacher.pt instead):
+#     mkdir -p /tmp/gpu/runs/teacher_s57_B && cp runs/teacher_s57_B/* /tmp/gpu/runs/teacher_s57_B/
+# (carry ["runs/teacher_s57_B/checkpoint.pt", "runs/teacher_s57_B/progress.csv"]; if refused, one call per file,
+# each copying its one file). Then,
+# carrying .gpu/SHA256 (carry [".gpu/SHA256"]; the run folder is taken from the tree if there, else from /tmp/gpu):
+#     ARMS="A: B:--desired-kl 0.016" TEACHER_RESUME=runs/teacher_s57_B \
+#         TEACHER_MIN=18 TEACHER_RATIO_TO="results/s57_contacts_ab_h100/newc_u3046_seed*" bash docs/gpu_arms.sh
 # (not through a pipe before the fifty-sixth session's fix: a piped call waited for its arms)
 # then polls back to back: JOBS="/tmp/jobA:/tmp/repoA /tmp/jobB:/tmp/repoB" POLL_S=150 bash docs/gpu_poll.sh
 # (PYTHONPATH is not needed there), and the novel objects' sets with docs/gpu_eval_sets.sh (PYTHONPATH=$SITE).

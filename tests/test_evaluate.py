@@ -422,9 +422,15 @@ def test_a_teacher_is_evaluated_in_the_start_pose_action_space_and_physics_step_
     saved = committed.env_overrides()
     cfg = ev.make_env_cfg(args, "train", policy=committed)
     assert (cfg.physics_dt, cfg.substeps) == (saved["physics_dt"], saved["substeps"])  # the committed one: its own
-    # and the object's contacts as it learned them, which predate today's rules (CatchEnvCfg.PREDATED)
-    assert (cfg.object_friction_rule, cfg.object_solref) == ("max", "variant_default")
+    # and the object's contacts as it learned them: update 3046 learned its last 87 updates under the corrected ones
+    assert (cfg.object_friction_rule, cfg.object_solref) == (saved["object_friction_rule"], saved["object_solref"]) \
+        == ("object", "authored")
     assert (CatchEnvCfg.object_friction_rule, CatchEnvCfg.object_solref) == ("object", "authored")
+    # a teacher saved before those fields existed learned under the old rule (CatchEnvCfg.PREDATED) and is scored so
+    save_checkpoint(tmp_path / "t.pt", {"format": CHECKPOINT_FORMAT, "agent": agent.state_dict(), "model": agent.describe(),
+                                        "config": {"env": {"seed": 0}}})
+    cfg = ev.make_env_cfg(args, "train", policy=ev.load_teacher(str(tmp_path / "t.pt"), "cpu"))
+    assert (cfg.object_friction_rule, cfg.object_solref) == ("max", "variant_default")
     assert ev.make_env_cfg(args, "train", policy=ev.StillPolicy()).overhand_pose == "palm_forward"  # the default
 
 
