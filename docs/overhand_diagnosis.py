@@ -235,7 +235,7 @@ def scripted_catch(worlds: int = 8) -> None:
 
 def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = None,
               scales: tuple[float, ...] = (1.0, 1.3), physics_of: str | None = None, lobs: int = 1,
-              grasps: int = 0) -> None:
+              grasps: int = 0, friction: float | None = None) -> None:
     """Every training object at each of `scales` lobbed into the palm-up hand of the underhand start pose (0.6 s
     from 0.9 m in front, 0.6 m above, 2.45 m/s), the arm held still, the hand closed by three scripts: on the true
     distance, on the delayed observation as it is, and on the delayed observation carried forward over its latency
@@ -245,7 +245,9 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
     it in the palm's plane, evenly round. grasps > 0: a search instead, `grasps` centre lobs of each object and
     scale, each closing to its own hand pose (the first the closed hand, the others each joint a random share,
     0.3-1.5, of the way from the open hand to the closed one, clamped to the joint range), on the true distance only:
-    is there a pose of this hand that holds the object?"""
+    is there a pose of this hand that holds the object? friction: the objects' mu (replayed tosses run on the
+    nominal physics, scene.OBJECT_MU 0.8, whatever object_friction_range says): does a slippery object slip out of
+    a hand that closes on it, or is what slips out of the teacher's hand its grasp?"""
     import collections
     import dataclasses
     import json
@@ -256,6 +258,11 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
     from env import load_tosses
 
     solver = {k: v for k, v in (("solver_iterations", solver_iterations), ("ls_iterations", ls_iterations)) if v}
+    if friction is not None:
+        if not 0.0 < friction <= 2.0:
+            raise SystemExit(f"--friction must lie in (0, 2], got {friction}")
+        scene.OBJECT_MU = friction  # read when the env builds its shapes and at every replayed toss
+        print(f"  object friction mu {friction:g} (the contact rule decides how it meets the hand's)")
     cfg = CatchEnvCfg()
     if physics_of:
         cfg = ev.make_env_cfg(ev.EvalArgs(device="cpu", bench_tosses="none"), "train", policy=load_teacher(physics_of, "cpu"))
@@ -344,10 +351,12 @@ def main() -> None:
                         "poses per object and scale (the first the closed hand), on the centre lob")
     parser.add_argument("--physics-of", default=None, metavar="CHECKPOINT", help="--palm-lobs in the physics this "
                         "teacher trained in (evaluate.py's rule); default today's CatchEnvCfg")
+    parser.add_argument("--friction", type=float, default=None, metavar="MU", help="--palm-lobs with this object "
+                        "friction (default the nominal scene.OBJECT_MU, 0.8)")
     args = parser.parse_args()
     if args.palm_lobs:
         palm_lobs(args.solver_iterations, args.ls_iterations, tuple(args.scales), args.physics_of, args.lobs,
-                  args.grasps)
+                  args.grasps, args.friction)
         return
     if args.pose_search:
         pose_search()
