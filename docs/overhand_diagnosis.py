@@ -259,8 +259,6 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
 
     solver = {k: v for k, v in (("solver_iterations", solver_iterations), ("ls_iterations", ls_iterations)) if v}
     if friction is not None:
-        if not 0.0 < friction <= 2.0:
-            raise SystemExit(f"--friction must lie in (0, 2], got {friction}")
         scene.OBJECT_MU = friction  # read when the env builds its shapes and at every replayed toss
         print(f"  object friction mu {friction:g} (the contact rule decides how it meets the hand's)")
     cfg = CatchEnvCfg()
@@ -331,7 +329,7 @@ def palm_lobs(solver_iterations: int | None = None, ls_iterations: int | None = 
                       + ", ".join(f"{obj} {h}" for obj, h in zip(env.object_names, held)))
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default="checkpoints/teacher.pt")
     parser.add_argument("--worlds", type=int, default=32)
@@ -353,7 +351,11 @@ def main() -> None:
                         "teacher trained in (evaluate.py's rule); default today's CatchEnvCfg")
     parser.add_argument("--friction", type=float, default=None, metavar="MU", help="--palm-lobs with this object "
                         "friction (default the nominal scene.OBJECT_MU, 0.8)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    if args.friction is not None and not 0.0 < args.friction <= 2.0:
+        parser.error(f"--friction must lie in (0, 2], got {args.friction:g}")
+    if args.friction is not None and not args.palm_lobs:
+        parser.error("--friction needs --palm-lobs")
     if args.palm_lobs:
         palm_lobs(args.solver_iterations, args.ls_iterations, tuple(args.scales), args.physics_of, args.lobs,
                   args.grasps, args.friction)

@@ -208,3 +208,13 @@ def test_the_teachers_part_replaces_the_students_on_the_same_step_and_only_near_
     assert_refused(catches.main, ["--teacher-takes", "arm", "--teacher-within", "0.3", "--teacher-beyond", "0.6"],
                    "not both", capsys)
     assert_refused(catches.main, ["--teacher-takes", "hand", "--snap", "0.8"], "give one", capsys)
+
+
+def test_palm_lobs_friction_refuses_what_it_cannot_mean(capsys):
+    """docs/overhand_diagnosis.py --friction: a mu outside (0, 2], or without --palm-lobs (the only part that takes
+    it), is one clear line and exit status 2 before any env is built."""
+    import overhand_diagnosis
+    for argv, says in ((["--palm-lobs", "--friction", "0"], "--friction must lie in (0, 2], got 0"),
+                       (["--palm-lobs", "--friction", "2.5"], "--friction must lie in (0, 2], got 2.5"),
+                       (["--friction", "0.5"], "--friction needs --palm-lobs")):
+        assert_refused(overhand_diagnosis.main, argv, says, capsys)
