@@ -699,6 +699,10 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     bar = tqdm(total=cfg.max_updates, initial=counters["update"], unit="upd", desc=os.path.basename(run_dir),
                disable=not main_rank)
     wall_before, budget = counters["wall_s"], (cfg.max_minutes or math.inf) * 60
+    if main_rank and wall_before >= budget:  # a resume past its budget would otherwise end without a word
+        print(f"WARNING: this run has already used {wall_before / 60:.1f} min of --max-minutes {cfg.max_minutes:g} "
+              "(the budget counts the whole run, resumes included): nothing to train; raise --max-minutes",
+              file=sys.stderr)
     rows = []
 
     def save():

@@ -811,6 +811,26 @@ def test_a_student_resumed_with_a_newer_teacher_takes_the_teachers_curricula(dep
     assert load_checkpoint(second["checkpoint"])["env"]["throw_stage"] == pytest.approx([0.8, 0.5])
 
 
+def test_a_student_resumed_past_its_time_budget_says_so_instead_of_ending_silently(depth_env_small, tmp_path,
+                                                                                     capsys, request):
+    """--max-minutes counts the whole run, resumes included: a resume whose run has used it up trains nothing, and
+    says which flag to raise (the fifty-seventh session's CPU resume of the committed student ended without a word)."""
+    env = depth_env_small
+    env_state = env.state_dict()
+    request.addfinalizer(lambda: env.load_state_dict(env_state))
+    teacher, payload = tiny_teacher(env.obs_dims), {"config": {}, "env": env_state}
+    cfg = ts.StudentCfg(name="s", log_dir=str(tmp_path), device="cpu", num_envs=2, num_minibatches=1, horizon=4,
+                        seq_len=2, depth_width=DEPTH[2], depth_height=DEPTH[1], max_minutes=None, max_updates=1,
+                        checkpoint_every=1, net=TINY_STUDENT)
+    first = ts.train(cfg, env=env, teacher=teacher, teacher_payload=payload)
+    capsys.readouterr()
+    spent = ts.train(dataclasses.replace(cfg, max_updates=2, max_minutes=1e-9, resume=first["checkpoint"]), env=env,
+                     teacher=teacher, teacher_payload=payload)
+    assert spent["update"] == 1
+    err = capsys.readouterr().err
+    assert "nothing to train; raise --max-minutes" in err and "--max-minutes 1e-09" in err
+
+
 def test_the_student_trains_on_the_teachers_env_settings(depth_env_small):
     """A teacher trained with --env.<field> choices: the student's env takes them over, with its depth camera on and
     the curricula frozen at the teacher's stages."""
