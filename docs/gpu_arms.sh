@@ -5,7 +5,7 @@
 # fifty-fifth's first try stopped at the check: .gpu/SHA256 was not carried).
 #
 # Before it, one call per piece (a call carries 64 MiB with the tree: 48 MiB in the fifty-sixth session, 43 MiB
-# after the fifty-seventh's docs/shrink_pngs.py): mkdir -p /tmp/gpu && cp .gpu/p56/piece.N /tmp/gpu/ (carry
+# after the fifty-seventh's docs/shrink_tree.py): mkdir -p /tmp/gpu && cp .gpu/p56/piece.N /tmp/gpu/ (carry
 # [".gpu/p56/piece.N"]), the kernel cache with the smallest piece the same way (cp .gpu/warp_cache.part.00
 # /tmp/gpu/), and the run folder to resume staged in a call of its own (tree, checkpoint and log together passed the
 # 64 MiB in the fifty-sixth and fifty-seventh sessions; the fifty-seventh's tree and 15-MB checkpoint alone were

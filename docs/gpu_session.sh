@@ -219,14 +219,16 @@ toss_sets_pool() {  # toss_sets_pool WHO SEEDS RATIO_TO REF: wait for toss_sets_
     for s in $seeds; do { grep -h "Success:" "results/${who}_train_seed$s/results.md" \
         || echo "no report"; } 2>&1 | sed "s/^/seed $s: /" >> "$JOB/log.txt"; done
     if [ -n "$ratio_to" ]; then  # report folders or results.json files only: the fifty-fourth session's glob also
-        # caught a .md beside the folders, and pool_seeds.py refused the whole pooling
+        # caught a .md beside the folders, and pool_seeds.py refused the whole pooling (tracked reports are gzipped:
+        # docs/shrink_tree.py)
         local reports="" p
         # shellcheck disable=SC2086  # a glob (or several), expanded here
         for p in $ratio_to; do
-            if [ -f "$p/results.json" ] || { [ -f "$p" ] && [ "$(basename "$p")" = results.json ]; }; then
+            if [ -f "$p/results.json" ] || [ -f "$p/results.json.gz" ] \
+                || { [ -f "$p" ] && case $(basename "$p") in results.json|results.json.gz) true;; *) false;; esac; }; then
                 reports="$reports $p"
             else
-                echo "RATIO_TO: $p is not a report (a folder holding results.json, or that file): left out" >> "$JOB/log.txt"
+                echo "RATIO_TO: $p is not a report (a folder holding results.json or results.json.gz, or that file): left out" >> "$JOB/log.txt"
             fi
         done
         [ -n "$reports" ] && ratio_args="--policy $ref$reports --ratio $who $ref"

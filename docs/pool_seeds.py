@@ -20,6 +20,7 @@ Reports pooled or paired must share a protocol (object split, throw stage, overh
 novel-object set is not more throws of a training-object one.
 """
 import argparse
+import gzip
 import json
 import os
 import sys
@@ -28,17 +29,27 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from evaluate import rate_entry  # noqa: E402
 
 
+def report_file(path: str) -> str:
+    """A report folder's JSON: evaluate.py's results.json, or results.json.gz (the tracked reports are gzipped by
+    docs/shrink_tree.py, a quarter of the bytes); a file is itself."""
+    if not os.path.isdir(path):
+        return path
+    plain = os.path.join(path, "results.json")
+    return plain if os.path.exists(plain) or not os.path.exists(plain + ".gz") else plain + ".gz"
+
+
 def read_report(path: str) -> dict:
-    file = os.path.join(path, "results.json") if os.path.isdir(path) else path
+    file = report_file(path)
     if not os.path.exists(file):
         raise SystemExit(f"no evaluate.py report at {path!r} (looked for {file})")
     try:
-        with open(file) as f:
+        with (gzip.open(file, "rt") if file.endswith(".gz") else open(file)) as f:
             report = json.load(f)
-    except (json.JSONDecodeError, UnicodeDecodeError):  # e.g. a shell glob that caught a log file beside the folders
-        report = None
+    except (json.JSONDecodeError, UnicodeDecodeError, gzip.BadGzipFile, EOFError):  # e.g. a shell glob that caught
+        report = None  # a log file beside the folders
     if not isinstance(report, dict) or "meta" not in report:
-        raise SystemExit(f"{path!r} is not an evaluate.py report (a folder holding results.json, or that file)")
+        raise SystemExit(f"{path!r} is not an evaluate.py report (a folder holding results.json or results.json.gz, "
+                         "or that file)")
     return report
 
 

@@ -51,7 +51,8 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     job, copy, log = run_session(tmp_path, TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8", PRE_EVAL="1",
                                  TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}",
                                  EVAL_EXTRA="--bench-tosses none", TEACHER_EVAL_SEEDS="1",
-                                 TEACHER_RATIO_TO="results/teacher_pr? results/teacher_train.md")
+                                 TEACHER_RATIO_TO="results/teacher_pr? results/teacher_train.md "
+                                                  "results/s57_contacts_ab_h100/newc_u3046_seed5")
 
     # the run continued the committed teacher's counters and log, and was slimmed into the private copy
     updates = logged_updates(copy / "runs/teacher/progress.csv")
@@ -71,6 +72,9 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     assert pooled["ratio teacher / reference"]["sets"] == 1 and "seed 1: **Success:" in log
     # a RATIO_TO entry that is not a report is left out with a line in the log, not the whole pooling refused
     assert "RATIO_TO: results/teacher_train.md is not a report" in log
+    # a tracked report, gzipped by docs/shrink_tree.py (results.json.gz), is a report too: pooled with the reference
+    assert "newc_u3046_seed5 is not a report" not in log
+    assert set(pooled["reference"]["per_seed"]) == {"0", "5"}
     # the committed teacher was evaluated before any training, and its report is in the packed results from then on
     pre, training = log.index("before training: the committed teacher on the protocol"), log.index("teacher training")
     assert pre < training
