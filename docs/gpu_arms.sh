@@ -4,12 +4,13 @@
 # background, 20 s apart, and poll once. What the fifty-third to fifty-fifth sessions each wrote by hand (the
 # fifty-fifth's first try stopped at the check: .gpu/SHA256 was not carried).
 #
-# Before it, one call per piece (a call carries 64 MiB with the tree: 48 MiB in the fifty-sixth session, 43 MiB
-# after the fifty-seventh's docs/shrink_tree.py): mkdir -p /tmp/gpu && cp .gpu/p56/piece.N /tmp/gpu/ (carry
-# [".gpu/p56/piece.N"]), the kernel cache with the smallest piece the same way (cp .gpu/warp_cache.part.00
-# /tmp/gpu/), and the run folder to resume staged in a call of its own (tree, checkpoint and log together passed the
-# 64 MiB in the fifty-sixth and fifty-seventh sessions; the fifty-seventh's tree and 15-MB checkpoint alone were
-# refused too, and it resumed the slimmed checkpoints/teacher.pt instead):
+# Before it, one call per piece (a call carries 64 MiB with the tree: 48 MiB in the fifty-sixth session, 31 MiB
+# after the fifty-seventh's docs/shrink_tree.py; five 24-MiB pieces): mkdir -p /tmp/gpu && cp .gpu/p57/piece.N
+# /tmp/gpu/ (carry [".gpu/p57/piece.N"]), the kernel cache with the smallest piece the same way (cp
+# .gpu/warp_cache.part.00 /tmp/gpu/), and the run folder to resume staged in a call of its own (with the tree at 48
+# MiB, tree, checkpoint and log exceeded the 64 MiB in the fifty-sixth and fifty-seventh sessions, and in the
+# fifty-seventh tree and 15-MB checkpoint alone did too, so it resumed the slimmed checkpoints/teacher.pt; now 31 +
+# 15 + 2 MiB):
 #     mkdir -p /tmp/gpu/runs/teacher_s57_B && cp runs/teacher_s57_B/* /tmp/gpu/runs/teacher_s57_B/
 # (carry ["runs/teacher_s57_B/checkpoint.pt", "runs/teacher_s57_B/progress.csv"]; if refused, one call per file,
 # each copying its one file). Then,

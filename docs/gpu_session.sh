@@ -44,12 +44,12 @@
 #         NOVEL_EVAL=0 setsid nohup bash docs/gpu_session.sh > /tmp/jobA.out 2>&1 &
 # then compare their logs with docs/plot_teacher_arms.py and their toss sets with docs/pool_seeds.py --ratio.
 # The packages travel in parts (../shared/gpu/README.md), each call carrying the working tree too (64 MiB in all): the
-# tracked tree is 48 MiB (50.8 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-sixth session (its 48
-# reports list every throw and its physics; the fifty-third dropped the per-set PNGs of the multi-set result folders:
-# their numbers are in each results.json), so make the parts 13 MiB (`PART_MB=13 ../shared/gpu/make-bundle`, or
-# re-split bigger ones: `cat part.* | split -b 13M -d -a 1 - piece.`, nine pieces; the SHA256 is unchanged), one per
-# call (the kernel cache beside the smallest), a run folder's checkpoint.pt and progress.csv (not the whole folder)
-# staged beside them in a call of their own (48 + 15 + 2 MiB pass the 64), and .gpu/SHA256 in the call that starts
+# tracked tree is 31 MiB (32.1 MB, `git ls-files -z | du -cb --files0-from=-`) since the fifty-seventh session's
+# docs/shrink_tree.py (palette PNGs, gzipped reports; it was 48 MiB; the fifty-third dropped the per-set PNGs of the
+# multi-set result folders), so make the parts 24 MiB (`PART_MB=24 ../shared/gpu/make-bundle`, or re-split: `cat
+# part.* | split -b 24M -d -a 1 - piece.`, five pieces; the SHA256 is unchanged), one per call (the kernel cache
+# beside the smallest), a run folder's checkpoint.pt and progress.csv (not the whole folder) staged beside them in a
+# call of their own (31 + 15 + 2 MiB; the fifty-seventh's 48 + 15 were refused), and .gpu/SHA256 in the call that starts
 # the session (docs/gpu_arms.sh's header, which takes the run folder from there). Keep the tree
 # small: a multi-set folder's reports need no PNGs. More toss sets of several checkpoints at once, e.g. the novel
 # objects' after the runs: docs/gpu_eval_sets.sh (a call brings back at most 8 files of $OUT: it packs every report
