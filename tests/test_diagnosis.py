@@ -218,3 +218,34 @@ def test_palm_lobs_friction_refuses_what_it_cannot_mean(capsys):
                        (["--palm-lobs", "--friction", "2.5"], "--friction must lie in (0, 2], got 2.5"),
                        (["--friction", "0.5"], "--friction needs --palm-lobs")):
         assert_refused(overhand_diagnosis.main, argv, says, capsys)
+
+
+def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attributes():
+    """docs/hand_squeeze.py: the squeeze is read on the steps the object is held (an open hand swinging its fingers
+    does not count), a joint at the 0.93 N m limit counts as at the limit, and the recording wrapper leaves
+    evaluate.py what it reads off the policy (last_mean)."""
+    import hand_squeeze as hs
+    torques = torch.zeros(3, 2, 16)
+    torques[0] = 0.9  # a step with nothing in the hand: large torques that must not count
+    torques[1, 0, :8] = -hs.EFFORT_LIMIT  # held: half the joints at the limit (sign does not matter), half idle
+    torques[2, 1, :] = 0.2
+    in_hand = torch.tensor([[False, False], [True, False], [False, True]])
+    stats = hs.squeeze_stats(torques, in_hand)
+    assert stats["steps"] == 2 and stats["at_limit"] == pytest.approx(8 / 32)
+    assert stats["mean"] == pytest.approx((8 * 0.93 + 16 * 0.2) / 32, rel=1e-5)
+    assert stats["per_joint"][0] == pytest.approx((0.93 + 0.2) / 2, rel=1e-5)
+    assert hs.squeeze_stats(torques, torch.zeros(3, 2, dtype=torch.bool)) == {"steps": 0}
+
+    class Policy:
+        last_mean = "means"
+
+        def __call__(self, obs, env, starts):
+            return "action"
+
+    class Env:
+        actuator_force = torch.ones(2, 22)
+        held_steps = torch.tensor([0, 3])
+
+    recorded = hs.Recorded(Policy())
+    assert recorded(None, Env(), None) == "action" and recorded.last_mean == "means"
+    assert recorded.torques[0].shape == (2, 16) and recorded.in_hand[0].tolist() == [False, True]
