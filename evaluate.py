@@ -991,16 +991,18 @@ def write_markdown(res: dict, path: str) -> None:
 
 
 def _other_split_results(out_dir: str, split: str) -> dict | None:
-    """The newest results.json of the other split in a folder next to out_dir."""
+    """The newest results.json of the other split in a folder next to out_dir (or results.json.gz: the tracked
+    reports are gzipped by docs/shrink_tree.py)."""
+    import gzip
     parent = os.path.dirname(os.path.abspath(out_dir))
     found = []
-    for p in glob.glob(os.path.join(parent, "*", "results.json")):
+    for p in glob.glob(os.path.join(parent, "*", "results.json")) + glob.glob(os.path.join(parent, "*", "results.json.gz")):
         if os.path.abspath(os.path.dirname(p)) == os.path.abspath(out_dir):
             continue
         try:
-            with open(p) as f:
+            with (gzip.open(p, "rt") if p.endswith(".gz") else open(p)) as f:
                 r = json.load(f)
-        except (OSError, ValueError):
+        except (OSError, ValueError, EOFError):  # gzip.BadGzipFile is an OSError
             continue
         if r.get("meta", {}).get("split") not in (None, split) and "per_speed" in r:
             found.append((os.path.getmtime(p), r))

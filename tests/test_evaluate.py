@@ -711,3 +711,18 @@ def test_paired_tosses_give_two_policies_the_same_throws_in_launch_order(manifes
     capsys.readouterr()
     assert ev.main(base + ["--policy", "still", "--throw-stage", "0.5"]) == 2
     assert "--paired-tosses draws the throws once" in capsys.readouterr().err
+
+
+def test_the_speed_plot_finds_the_other_split_in_a_gzipped_sibling_report(tmp_path):
+    """A fresh training-object report beside a committed novel-object one, gzipped by docs/shrink_tree.py: the
+    success-by-speed plot still finds the novel split to draw beside it; a broken .gz next to it is passed over."""
+    import gzip
+    novel = {"meta": {"split": "novel"}, "per_speed": {"0-3": {"rate": 0.7, "n": 10}}}
+    (tmp_path / "committed_novel").mkdir()
+    with gzip.open(tmp_path / "committed_novel" / "results.json.gz", "wt") as f:
+        json.dump(novel, f)
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "results.json.gz").write_bytes(b"not gzip")
+    (tmp_path / "mine_train").mkdir()
+    assert ev._other_split_results(str(tmp_path / "mine_train"), "train") == novel
+    assert ev._other_split_results(str(tmp_path / "mine_train"), "novel") is None  # the same split is not "other"
