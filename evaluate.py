@@ -42,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import glob
+import gzip
 import json
 import math
 import os
@@ -990,18 +991,21 @@ def write_markdown(res: dict, path: str) -> None:
         fh.write("\n".join(lines))
 
 
+def read_report_json(path: str):
+    """A report's results.json, or its results.json.gz (the tracked reports are gzipped by docs/shrink_tree.py)."""
+    with (gzip.open(path, "rt") if path.endswith(".gz") else open(path)) as f:
+        return json.load(f)
+
+
 def _other_split_results(out_dir: str, split: str) -> dict | None:
-    """The newest results.json of the other split in a folder next to out_dir (or results.json.gz: the tracked
-    reports are gzipped by docs/shrink_tree.py)."""
-    import gzip
+    """The newest results.json (or results.json.gz) of the other split in a folder next to out_dir."""
     parent = os.path.dirname(os.path.abspath(out_dir))
-    found = []
-    for p in glob.glob(os.path.join(parent, "*", "results.json")) + glob.glob(os.path.join(parent, "*", "results.json.gz")):
+    found, pattern = [], os.path.join(parent, "*", "results.json")
+    for p in glob.glob(pattern) + glob.glob(pattern + ".gz"):
         if os.path.abspath(os.path.dirname(p)) == os.path.abspath(out_dir):
             continue
         try:
-            with (gzip.open(p, "rt") if p.endswith(".gz") else open(p)) as f:
-                r = json.load(f)
+            r = read_report_json(p)
         except (OSError, ValueError, EOFError):  # gzip.BadGzipFile is an OSError
             continue
         if r.get("meta", {}).get("split") not in (None, split) and "per_speed" in r:

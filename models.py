@@ -639,6 +639,15 @@ def _check_plain(obj: Any, where: str) -> None:
 RUN_CHECKPOINT = "checkpoint.pt"  # a run folder's own checkpoint, rewritten as the run goes
 
 
+def warn_if_budget_spent(wall_before_s: float, budget_s: float, max_minutes: float | None) -> None:
+    """A resume whose run has used up --max-minutes (the budget counts the whole run) trains nothing: say so, on rank
+    0, rather than end without a word."""
+    if is_main() and wall_before_s >= budget_s:
+        print(f"WARNING: this run has already used {wall_before_s / 60:.1f} min of --max-minutes {max_minutes:g} "
+              "(the budget counts the whole run, resumes included): nothing to train; raise --max-minutes",
+              file=sys.stderr)
+
+
 def run_dir_for(resume: str | None, log_dir: str, name: str, prefix: str) -> str:
     """Where a run writes. A fresh run: log_dir/name (else prefix_<time>). A resume of a run folder's checkpoint.pt:
     that folder, whose log and curves go on. A resume of any other file (a committed or copied checkpoint such as

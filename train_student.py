@@ -55,7 +55,8 @@ import torch.nn as nn
 from models import (shutdown_distributed, STUDENT_FORMAT, ActorCritic, CheckpointError, PolicyStep, StudentNetCfg, StudentPolicy,
                     all_reduce_grads_, all_reduce_mean_, all_reduce_sum_, broadcast_module_, broadcast_object,
                     capture_rng_state, config_from_args, dataclass_from_dict, gaussian_log_prob, init_distributed, load_policy, is_main, load_checkpoint,
-                    load_state_checked, reset_hidden, restore_rng_state, run_dir_for, save_checkpoint)
+                    load_state_checked, reset_hidden, restore_rng_state, run_dir_for, save_checkpoint,
+                    warn_if_budget_spent)
 from env import CatchEnvCfg
 from train_teacher import CsvLog, TeacherCfg, clipped_surrogate, clipped_value_loss, compute_gae
 
@@ -699,10 +700,7 @@ def train(cfg: StudentCfg, env=None, teacher=None, teacher_payload=None) -> dict
     bar = tqdm(total=cfg.max_updates, initial=counters["update"], unit="upd", desc=os.path.basename(run_dir),
                disable=not main_rank)
     wall_before, budget = counters["wall_s"], (cfg.max_minutes or math.inf) * 60
-    if main_rank and wall_before >= budget:  # a resume past its budget would otherwise end without a word
-        print(f"WARNING: this run has already used {wall_before / 60:.1f} min of --max-minutes {cfg.max_minutes:g} "
-              "(the budget counts the whole run, resumes included): nothing to train; raise --max-minutes",
-              file=sys.stderr)
+    warn_if_budget_spent(wall_before, budget, cfg.max_minutes)
     rows = []
 
     def save():

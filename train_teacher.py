@@ -39,7 +39,7 @@ from env import BLOWUP_CAUSES, CatchEnvCfg, saved_env_cfg
 from models import (shutdown_distributed, TEACHER_FORMAT, ActorCritic, ActorCriticCfg, CheckpointError, all_reduce_grads_, all_reduce_mean_,
                     all_reduce_sum_, broadcast_module_, broadcast_object, capture_rng_state, config_from_args,
                     dataclass_from_dict, init_distributed, is_main, load_checkpoint, load_state_checked, reset_hidden,
-                    restore_rng_state, run_dir_for, save_checkpoint, world_size)
+                    restore_rng_state, run_dir_for, save_checkpoint, warn_if_budget_spent, world_size)
 
 
 @dataclass
@@ -722,10 +722,7 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
 
     sync = torch.cuda.synchronize if cfg.device.startswith("cuda") else (lambda: None)
     budget_s = cfg.max_minutes * 60.0 if cfg.max_minutes is not None else math.inf
-    if main_rank and wall_before >= budget_s:
-        print(f"WARNING: this run has already used {wall_before / 60:.1f} min of --max-minutes {cfg.max_minutes:g} "
-              "(the budget counts the whole run, resumes included): nothing to train; raise --max-minutes",
-              file=sys.stderr)
+    warn_if_budget_spent(wall_before, budget_s, cfg.max_minutes)
     last_iteration_s, stopped_by, row, last_success = 0.0, "", {}, math.nan
     try:
         while True:

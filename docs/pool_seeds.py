@@ -26,7 +26,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from evaluate import rate_entry  # noqa: E402
+from evaluate import rate_entry, read_report_json  # noqa: E402
 
 
 def report_file(path: str) -> str:
@@ -43,8 +43,7 @@ def read_report(path: str) -> dict:
     if not os.path.exists(file):
         raise SystemExit(f"no evaluate.py report at {path!r} (looked for {file})")
     try:
-        with (gzip.open(file, "rt") if file.endswith(".gz") else open(file)) as f:
-            report = json.load(f)
+        report = read_report_json(file)
     except (json.JSONDecodeError, UnicodeDecodeError, gzip.BadGzipFile, EOFError):  # e.g. a shell glob that caught
         report = None  # a log file beside the folders
     if not isinstance(report, dict) or "meta" not in report:
