@@ -425,7 +425,16 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, rollout: di
     stats = {f"loss/{k}": v / n for k, v in sums.items()}
     stats["policy/std"] = agent._log_std().exp().mean().detach()
     stats["value/return_mean"] = returns.mean()
+    stats["value/explained_variance"] = explained_variance(rollout["values"], rollout["returns"])
     return stats
+
+
+def explained_variance(values: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    """1 - Var(R - V) / Var(R) over the rollout, with the values that collected it (CleanRL's diagnostic): 1 when the
+    critic predicts the GAE targets, 0 when it does no better than their mean, negative when worse. A 0-dim tensor
+    (nan for targets without spread), so logging it costs no host sync."""
+    spread = returns.var()
+    return torch.where(spread > 0, 1.0 - (returns - values).var() / spread, torch.full_like(spread, float("nan")))
 
 
 # ----------------------------------------------------------------------------------------------------------------------

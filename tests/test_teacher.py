@@ -245,6 +245,11 @@ def test_short_training_raises_the_return_on_an_easy_task(tmp_path):
     assert n_first >= 100 and n_last >= 100, (n_first, n_last)
     assert first > 0 and last >= 1.12 * first, (f"return {first:.1f} over the first 8 updates, {last:.1f} over the last "
                                                 f"8 (success {success[0]:.3f} -> {success[1]:.3f})")
+    # the critic learns too, and the log says so: the explained variance of the GAE targets (measured: -1.00 at the
+    # first update, a mean of 0.22 over the first 8, 0.76 over the last 8)
+    explained = [float(r["value/explained_variance"]) for r in rows]
+    ev_first, ev_last = sum(explained[:8]) / 8, sum(explained[-8:]) / 8
+    assert ev_last > 0.5 and ev_last > ev_first + 0.2, (ev_first, ev_last)
 
 
 def test_compute_gae_matches_a_plain_loop():
