@@ -249,3 +249,52 @@ def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attrib
     recorded = hs.Recorded(Policy())
     assert recorded(None, Env(), None) == "action" and recorded.last_mean == "means"
     assert recorded.torques[0].shape == (2, 16) and recorded.in_hand[0].tolist() == [False, True]
+
+
+def test_memory_window_acts_on_exactly_the_last_k_observations():
+    """docs/memory_horizon.py: with a window of K, every action is the one the plain policy would take had it seen
+    only the episode's last K observations from a zero state (the whole episode while it is shorter than K), episode
+    starts included; a window longer than the episodes is the plain policy. A fresh untrained GRU and random
+    observations: nothing here depends on the simulator."""
+    import evaluate as ev
+    import memory_horizon as mh
+    from models import ActorCritic, reset_hidden
+    torch.manual_seed(0)
+    N, steps, K = 3, 14, 4
+    agent = ActorCritic({"policy": 5, "critic": 3}, 2).eval()
+    obs_seq = torch.randn(steps, N, 5)
+    starts_seq = torch.zeros(steps, N, dtype=torch.bool)
+    starts_seq[0] = True
+    starts_seq[6, 1] = True  # world 1 begins a new episode mid-way
+    starts_seq[9, 2] = True
+
+    class Env:
+        num_envs = N
+
+    def run(policy):
+        return torch.stack([policy.mean({"policy": obs_seq[t]}, Env(), starts_seq[t]) for t in range(steps)])
+
+    windowed = run(mh.WindowedMemory(ev.RecurrentPolicy(agent), K))
+    plain = run(ev.RecurrentPolicy(agent))
+    long_window = run(mh.WindowedMemory(ev.RecurrentPolicy(agent), steps + 1))
+    assert torch.allclose(long_window, plain, atol=1e-6)
+    for n in range(N):
+        episode_start = 0
+        for t in range(steps):
+            if starts_seq[t, n]:
+                episode_start = t
+            first = max(episode_start, t - K + 1)
+            hidden = agent.initial_hidden(1)
+            with torch.no_grad():
+                for u in range(first, t + 1):
+                    action, hidden = agent.act_deterministic({"policy": obs_seq[u, n:n + 1]}, hidden)
+            assert torch.allclose(windowed[t, n], action[0], atol=1e-6), (n, t)
+    assert not torch.allclose(windowed, plain, atol=1e-4)  # the window did cut something
+    written = {}  # the report says it was the windowed policy, not a plain evaluate.py run
+    mh.marking(lambda res, out: written.update(res), 8, ["--out", "/tmp/w8"])({"meta": {"command": "python evaluate.py"}},
+                                                                              "/tmp/w8")
+    assert written["meta"] == {"command": "python docs/memory_horizon.py --window 8 --out /tmp/w8", "memory_window": 8}
+    with pytest.raises(SystemExit, match="whole number"):
+        mh.main(["--window", "many"])
+    with pytest.raises(SystemExit, match=">= 0"):
+        mh.main(["--window", "-3"])
