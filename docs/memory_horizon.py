@@ -1,9 +1,8 @@
 """How far back the teacher's GRU remembers: evaluate.py with the policy's memory cut to a sliding window of the last
 K observations, so a drop in success from the full memory says the policy uses what it saw more than K steps ago.
 
-Why: the teacher learns with truncated backpropagation through time over seq_len = 16 steps (0.32 s at 50 Hz), less
-than the ~190 ms observation latency plus the tracking of a flight; a longer --seq-len is the next GPU session's arm
-(docs/benchmarks.md, "A twenty-first resume"). If a window of 16 steps already catches as the full memory does, the
+Why: the teacher learns with truncated backpropagation through time over seq_len = 16 steps (0.32 s at 50 Hz); a
+longer --seq-len is the next GPU session's arm (docs/benchmarks.md, "A twenty-first resume"). If a window of 16 steps already catches as the full memory does, the
 policy has learned no memory beyond what its gradients reach.
 
     python docs/memory_horizon.py --window 16 --checkpoint checkpoints/teacher.pt --device cpu --num-envs 64 \\
@@ -45,7 +44,7 @@ class WindowedMemory:
             self.steps = torch.zeros(N, dtype=torch.long, device=starts.device)
         self.steps = torch.where(starts, torch.zeros_like(self.steps), self.steps + 1)
         copy = torch.arange(K, device=starts.device).view(K, 1)
-        restart = starts.view(1, N) | (((self.steps.view(1, N) - copy) % K == 0) & (self.steps.view(1, N) > 0))
+        restart = starts.view(1, N) | ((self.steps.view(1, N) - copy) % K == 0)  # steps is 0 only at a start
         self.hidden = reset_hidden(self.hidden, restart.reshape(K * N))
         repeated = {k: v.repeat(K, *([1] * (v.dim() - 1))) for k, v in obs.items()}
         actions, self.hidden = agent.act_deterministic(repeated, self.hidden)
