@@ -139,7 +139,7 @@ def test_one_arm_resumes_the_committed_teacher_and_is_polled_back(repo, tmp_path
     first = load_checkpoint(str(committed), "cpu", ("update",))["update"]
     out = tmp_path / "out"
     done = arms(repo, tmp_path, OUT=str(out), POLL_S="600", TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8",
-                ARMS=f"A:--device cpu --num-envs 4 --max-updates {first + 1}", TEACHER_EVAL_SEEDS="",
+                ARMS=f"A:--device cpu --num-envs 4 --num-minibatches 2 --max-updates {first + 1}", TEACHER_EVAL_SEEDS="",
                 EVAL_ENVS="12", EVAL_EPISODES="1", EVAL_EXTRA="--bench-tosses none")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "all done" in done.stdout, done.stdout[-3000:]

@@ -49,7 +49,7 @@ def test_teacher_resume_packs_cache_and_evaluates(tmp_path):
     # both evaluations without the 25 benchmark tosses (26 s each on 2 cores): the student's dry run keeps them
     # a second toss set, pooled with seed 0's and paired with the committed teacher's own seed-0 report (PRE_EVAL)
     job, copy, log = run_session(tmp_path, TEACHER_RESUME="checkpoints/teacher.pt", TEACHER_MIN="8", PRE_EVAL="1",
-                                 TEACHER_EXTRA=f"--device cpu --num-envs 4 --max-updates {first + 2}",
+                                 TEACHER_EXTRA=f"--device cpu --num-envs 4 --num-minibatches 2 --max-updates {first + 2}",
                                  EVAL_EXTRA="--bench-tosses none", TEACHER_EVAL_SEEDS="1",
                                  TEACHER_RATIO_TO="results/teacher_pr? results/teacher_train.md "
                                                   "results/s57_contacts_ab_h100/newc_u3046_seed5")
