@@ -15,6 +15,9 @@
 # (docs/pool_seeds.py). Exits 1, naming them, when any evaluation failed; the others are packed all the same.
 # On the CPU (the test): EVAL_ENVS=12 EVAL_EPISODES=1 EVAL_EXTRA="--bench-tosses none" OUT=/tmp/o bash docs/gpu_eval_sets.sh ...
 # Run from the repository root (evaluate.py is run from here; PYTHONPATH as the lent machine needs it).
+# Two groups with different SETS or EVAL_EXTRA in one call (the fifty-ninth session: a baseline's training sets beside
+# the arms' novel sets): give each its own OUT=$OUT/name and WORK, start the first with `&`, keep its pid ($!) and
+# `wait` on it; a `pgrep -f` on a word of the command line matches the call's own shell and never returns.
 set -u
 : "${OUT:?OUT: the folder whose files the call brings back}"
 [ $# -ge 1 ] || { echo "usage: bash docs/gpu_eval_sets.sh NAME=CHECKPOINT [NAME=CHECKPOINT ...]" >&2; exit 2; }

@@ -12,7 +12,9 @@ by the position targets (a PD hand squeezes with kp x the error its target leave
 
 Prints, per run of episodes: the in-hand world-steps, the mean |torque| of the hand's joints, the share of joint-steps
 at 90% of the limit or more, and each joint's mean (scene.HAND_JOINTS' order: index, middle, ring, each MCP flexion,
-MCP side, PIP, DIP; then the thumb's CMC, axial, MCP, IP). CPU, minutes.
+MCP side, PIP, DIP; then the thumb's CMC, axial, MCP, IP); then the same for the in-hand steps of the episodes that
+ended caught, slipped and dropped in the hold (evaluate.py's classes): whether the lost objects were held more
+loosely. CPU, minutes.
 """
 import os
 import sys
@@ -47,27 +49,59 @@ def describe(stats: dict) -> str:
 
 
 class Recorded:
-    """A policy that records, before each action, the hand's torques and whether the object is in the hand; every
-    other attribute is the policy's own (evaluate.py reads its last_mean)."""
+    """A policy that records, before each action, the hand's torques, whether the object is in the hand, and which of
+    its world's episodes is in progress (evaluate.py's `world_episode`: launches so far - 1, counted as evaluate.py's
+    EpisodeTracker counts them, a launch being a world that waited and now does not); every other attribute is the
+    policy's own (evaluate.py reads its last_mean)."""
 
     def __init__(self, policy):
-        self.policy, self.torques, self.in_hand = policy, [], []
+        self.policy, self.torques, self.in_hand, self.episode = policy, [], [], []
+        self._waiting, self._launches = None, None
 
     def __call__(self, obs, env, starts):
+        waiting = env.waiting.clone()
+        launched = ~waiting if self._waiting is None else self._waiting & ~waiting  # the first call: the reset's throws
+        self._launches = launched.long() if self._launches is None else self._launches + launched.long()
+        self._waiting = waiting
         self.torques.append(env.actuator_force[:, HAND].detach().clone())
         self.in_hand.append((env.held_steps > 0).clone())
+        self.episode.append(self._launches - 1)
         return self.policy(obs, env, starts)
 
     def __getattr__(self, name):
         return getattr(self.policy, name)
 
 
+HELD_OUTCOMES = ("success", "slipped", "dropped_during_hold")  # the outcomes with in-hand steps (ricochet: none)
+
+
+def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: torch.Tensor, records: dict,
+                       hold_steps: int) -> dict[str, dict]:
+    """The squeeze of the in-hand steps split by how their episode ended (evaluate.classify of its record, joined on
+    world and world_episode); steps of episodes evaluate.py did not count are left out."""
+    outcome = ev.classify(records, hold_steps)
+    worlds, eps = records["world"].astype(int), records["world_episode"].astype(int)
+    width = max(int(episode.max()) + 1, int(eps.max()) + 1 if len(eps) else 1)
+    code = torch.full((torques.shape[1], width), -1, dtype=torch.long)  # per (world, episode): outcome index
+    names = list(HELD_OUTCOMES) + ["other"]
+    code[torch.as_tensor(worlds), torch.as_tensor(eps)] = torch.as_tensor(
+        [names.index(o) if o in HELD_OUTCOMES else len(HELD_OUTCOMES) for o in outcome], dtype=torch.long)
+    world_idx = torch.arange(torques.shape[1]).expand_as(episode)
+    label = torch.where(episode >= 0, code[world_idx, episode.clamp_min(0)], torch.full_like(episode, -1))
+    return {name: squeeze_stats(torques, in_hand & (label == i)) for i, name in enumerate(HELD_OUTCOMES)}
+
+
 def recording(run):
-    """Wrap evaluate.py's episode runner (run_episodes or run_tosses) so that each run prints its squeeze."""
+    """Wrap evaluate.py's episode runner (run_episodes or run_tosses) so that each run prints its squeeze, overall
+    and by how the episodes ended."""
     def wrapped_run(policy, env, *args, **kwargs):
         recorded = Recorded(policy)
         out = run(recorded, env, *args, **kwargs)
-        print("  " + describe(squeeze_stats(torch.stack(recorded.torques), torch.stack(recorded.in_hand))), flush=True)
+        torques, in_hand = torch.stack(recorded.torques).cpu(), torch.stack(recorded.in_hand).cpu()
+        print("  " + describe(squeeze_stats(torques, in_hand)), flush=True)
+        split = squeeze_by_outcome(torques, in_hand, torch.stack(recorded.episode).cpu(), out[0], env.hold_steps)
+        for name, stats in split.items():
+            print(f"    episodes ending {name}: " + describe(stats), flush=True)
         return out
     return wrapped_run
 

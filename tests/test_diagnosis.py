@@ -8,6 +8,7 @@ import os
 import re
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -245,10 +246,42 @@ def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attrib
     class Env:
         actuator_force = torch.ones(2, 22)
         held_steps = torch.tensor([0, 3])
+        waiting = torch.tensor([True, False])  # world 0 waits for its throw, world 1 was thrown at the reset
 
+    env = Env()
     recorded = hs.Recorded(Policy())
-    assert recorded(None, Env(), None) == "action" and recorded.last_mean == "means"
+    assert recorded(None, env, None) == "action" and recorded.last_mean == "means"
     assert recorded.torques[0].shape == (2, 16) and recorded.in_hand[0].tolist() == [False, True]
+    env.waiting = torch.tensor([False, True])  # world 0 thrown (its episode 0), world 1's episode ended
+    recorded(None, env, None)
+    env.waiting = torch.tensor([False, False])  # world 1's second throw (its episode 1)
+    recorded(None, env, None)
+    assert [e.tolist() for e in recorded.episode] == [[-1, 0], [0, 0], [0, 1]]
+
+
+def test_hand_squeeze_splits_the_in_hand_steps_by_how_their_episode_ended():
+    """docs/hand_squeeze.py: each in-hand step counts toward the outcome of the episode it belongs to (evaluate.py's
+    record of that world and world_episode); a step of an episode evaluate.py did not count, or before a world's
+    first throw, counts toward none."""
+    import hand_squeeze as hs
+    hold_steps = 4
+    torques = torch.zeros(4, 2, 16)
+    torques[0, 0], torques[1, 0] = 0.5, 0.7  # world 0, its episode 0: held (caught)
+    torques[2, 0] = 0.1  # world 0, its episode 1: held a moment, then lost (slipped)
+    torques[:, 1] = 0.3  # world 1: steps of an uncounted episode, and of none
+    in_hand = torch.ones(4, 2, dtype=torch.bool)
+    in_hand[3, 0] = False
+    episode = torch.tensor([[0, -1], [0, -1], [1, 2], [1, 2]])
+    records = {"world": np.array([0, 0]), "world_episode": np.array([0, 1]), "success": np.array([True, False]),
+               "blowup": np.array([False, False]), "touched": np.array([True, True]),
+               "held_max": np.array([hold_steps, 1]), "in_hand": np.array([True, True])}
+    split = hs.squeeze_by_outcome(torques, in_hand, episode, records, hold_steps)
+    assert split["success"]["steps"] == 2 and split["success"]["mean"] == pytest.approx(0.6, rel=1e-5)
+    assert split["slipped"]["steps"] == 1 and split["slipped"]["mean"] == pytest.approx(0.1, rel=1e-5)
+    assert split["dropped_during_hold"] == {"steps": 0}
+    records["held_max"] = np.array([hold_steps, hold_steps // 2])  # in hand for half the hold: a drop, not a slip
+    split = hs.squeeze_by_outcome(torques, in_hand, episode, records, hold_steps)
+    assert split["dropped_during_hold"]["steps"] == 1 and split["slipped"] == {"steps": 0}
 
 
 def test_memory_window_acts_on_exactly_the_last_k_observations():
