@@ -13,9 +13,11 @@ by the position targets (a PD hand squeezes with kp x the error its target leave
 Prints, per run of episodes: the in-hand world-steps, the mean |torque| of the hand's joints, the share of joint-steps
 at 90% of the limit or more, and each joint's mean (scene.HAND_JOINTS' order: index, middle, ring, each MCP flexion,
 MCP side, PIP, DIP; then the thumb's CMC, axial, MCP, IP); then the same for the in-hand steps of the episodes that
-ended caught, slipped and dropped in the hold (evaluate.py's classes): whether the lost objects were held more
-loosely. CPU, minutes.
+ended caught, slipped and dropped in the hold (evaluate.py's classes), over all their in-hand steps and over each
+episode's first in-hand steps that a slip has too (fewer than half the hold): whether the lost objects were held
+more loosely from the start. CPU, minutes.
 """
+import math
 import os
 import sys
 
@@ -75,6 +77,17 @@ class Recorded:
 HELD_OUTCOMES = ("success", "slipped", "dropped_during_hold")  # the outcomes with in-hand steps (ricochet: none)
 
 
+def first_in_hand(in_hand: torch.Tensor, episode: torch.Tensor, k: int) -> torch.Tensor:
+    """in_hand (steps, worlds) narrowed to each episode's first k in-hand steps (episode: each step's episode in its
+    world, never decreasing in time)."""
+    count = in_hand.long().cumsum(0)
+    new_episode = torch.ones_like(in_hand)
+    new_episode[1:] = episode[1:] != episode[:-1]
+    # the count just before each episode's first step, carried forward (counts never fall, so a running max does it)
+    before = torch.cummax(torch.where(new_episode, count - in_hand.long(), torch.zeros_like(count)), dim=0).values
+    return in_hand & (count - before <= k)
+
+
 def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: torch.Tensor, records: dict,
                        hold_steps: int) -> dict[str, dict]:
     """The squeeze of the in-hand steps split by how their episode ended (evaluate.classify of its record, joined on
@@ -99,9 +112,14 @@ def recording(run):
         out = run(recorded, env, *args, **kwargs)
         torques, in_hand = torch.stack(recorded.torques).cpu(), torch.stack(recorded.in_hand).cpu()
         print("  " + describe(squeeze_stats(torques, in_hand)), flush=True)
-        split = squeeze_by_outcome(torques, in_hand, torch.stack(recorded.episode).cpu(), out[0], env.hold_steps)
-        for name, stats in split.items():
+        episode = torch.stack(recorded.episode).cpu()
+        for name, stats in squeeze_by_outcome(torques, in_hand, episode, out[0], env.hold_steps).items():
             print(f"    episodes ending {name}: " + describe(stats), flush=True)
+        # the same phase for every class: the in-hand steps a slip has too (it is lost before half the hold)
+        k = math.ceil(env.hold_steps / 2) - 1
+        early = first_in_hand(in_hand, episode, k)
+        for name, stats in squeeze_by_outcome(torques, early, episode, out[0], env.hold_steps).items():
+            print(f"    their first {k} in-hand steps, ending {name}: " + describe(stats), flush=True)
         return out
     return wrapped_run
 

@@ -282,6 +282,13 @@ def test_hand_squeeze_splits_the_in_hand_steps_by_how_their_episode_ended():
     records["held_max"] = np.array([hold_steps, hold_steps // 2])  # in hand for half the hold: a drop, not a slip
     split = hs.squeeze_by_outcome(torques, in_hand, episode, records, hold_steps)
     assert split["dropped_during_hold"]["steps"] == 1 and split["slipped"] == {"steps": 0}
+    # each episode's first k in-hand steps: counted afresh in every episode of a world, gaps skipped
+    in_hand = torch.tensor([[1, 0], [1, 1], [0, 1], [1, 1], [1, 1], [1, 0]], dtype=torch.bool)
+    episode = torch.tensor([[0, 0], [0, 0], [0, 0], [1, 0], [1, 0], [1, 1]])
+    assert hs.first_in_hand(in_hand, episode, 1).T.tolist() == [[True, False, False, True, False, False],
+                                                                [False, True, False, False, False, False]]
+    assert hs.first_in_hand(in_hand, episode, 2).T.tolist() == [[True, True, False, True, True, False],
+                                                                [False, True, True, False, False, False]]
 
 
 def test_memory_window_acts_on_exactly_the_last_k_observations():
