@@ -53,7 +53,8 @@ def describe(stats: dict) -> str:
 class Recorded:
     """A policy that records, before each action, the hand's torques, whether the object is in the hand, and which of
     its world's episodes is in progress (evaluate.py's `world_episode`: launches so far - 1, counted as evaluate.py's
-    EpisodeTracker counts them, a launch being a world that waited and now does not); every other attribute is the
+    EpisodeTracker.observe counts them: a world not waiting now that was waiting, or whose episode ended, at the last
+    step; `starts` is run_episodes' done of that step, all True at the first call); every other attribute is the
     policy's own (evaluate.py reads its last_mean)."""
 
     def __init__(self, policy):
@@ -62,9 +63,10 @@ class Recorded:
 
     def __call__(self, obs, env, starts):
         waiting = env.waiting.clone()
-        launched = ~waiting if self._waiting is None else self._waiting & ~waiting  # the first call: the reset's throws
-        self._launches = launched.long() if self._launches is None else self._launches + launched.long()
-        self._waiting = waiting
+        if self._waiting is None:  # after the reset: every world not waiting was just thrown
+            self._waiting, self._launches = torch.zeros_like(waiting), torch.zeros_like(waiting, dtype=torch.long)
+        self._launches = self._launches + ((self._waiting | starts) & ~waiting).long()  # a world can end and be
+        self._waiting = waiting  # thrown again within one step (a refresh on its last step): that is a launch too
         self.torques.append(env.actuator_force[:, HAND].detach().clone())
         self.in_hand.append((env.held_steps > 0).clone())
         self.episode.append(self._launches - 1)
@@ -96,9 +98,8 @@ def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: to
     worlds, eps = records["world"].astype(int), records["world_episode"].astype(int)
     width = max(int(episode.max()) + 1, int(eps.max()) + 1 if len(eps) else 1)
     code = torch.full((torques.shape[1], width), -1, dtype=torch.long)  # per (world, episode): outcome index
-    names = list(HELD_OUTCOMES) + ["other"]
     code[torch.as_tensor(worlds), torch.as_tensor(eps)] = torch.as_tensor(
-        [names.index(o) if o in HELD_OUTCOMES else len(HELD_OUTCOMES) for o in outcome], dtype=torch.long)
+        [HELD_OUTCOMES.index(o) if o in HELD_OUTCOMES else len(HELD_OUTCOMES) for o in outcome], dtype=torch.long)
     world_idx = torch.arange(torques.shape[1]).expand_as(episode)
     label = torch.where(episode >= 0, code[world_idx, episode.clamp_min(0)], torch.full_like(episode, -1))
     return {name: squeeze_stats(torques, in_hand & (label == i)) for i, name in enumerate(HELD_OUTCOMES)}

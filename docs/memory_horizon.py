@@ -2,8 +2,8 @@
 K observations, so a drop in success from the full memory says the policy uses what it saw more than K steps ago.
 
 Why: the teacher learns with truncated backpropagation through time over seq_len = 16 steps (0.32 s at 50 Hz); a
-longer --seq-len is the next GPU session's arm (docs/benchmarks.md, "A twenty-first resume"). If a window of 16 steps already catches as the full memory does, the
-policy has learned no memory beyond what its gradients reach.
+longer --seq-len was tried on that evidence (docs/benchmarks.md, "A twenty-second resume": a tie). If a window of 16
+steps already catches as the full memory does, the policy has learned no memory beyond what its gradients reach.
 
     python docs/memory_horizon.py --window 16 --checkpoint checkpoints/teacher.pt --device cpu --num-envs 64 \\
         --episodes-per-object 16 --bench-tosses none --paired-tosses --out /tmp/mem16   # any evaluate.py flags

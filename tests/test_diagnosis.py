@@ -250,13 +250,15 @@ def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attrib
 
     env = Env()
     recorded = hs.Recorded(Policy())
-    assert recorded(None, env, None) == "action" and recorded.last_mean == "means"
+    ended = torch.tensor  # run_episodes' starts: the last step's done (all True at the first call)
+    assert recorded(None, env, ended([True, True])) == "action" and recorded.last_mean == "means"
     assert recorded.torques[0].shape == (2, 16) and recorded.in_hand[0].tolist() == [False, True]
     env.waiting = torch.tensor([False, True])  # world 0 thrown (its episode 0), world 1's episode ended
-    recorded(None, env, None)
+    recorded(None, env, ended([False, True]))
     env.waiting = torch.tensor([False, False])  # world 1's second throw (its episode 1)
-    recorded(None, env, None)
-    assert [e.tolist() for e in recorded.episode] == [[-1, 0], [0, 0], [0, 1]]
+    recorded(None, env, ended([False, False]))
+    recorded(None, env, ended([True, False]))  # world 0 ended and was thrown again in the same step (its episode 1)
+    assert [e.tolist() for e in recorded.episode] == [[-1, 0], [0, 0], [0, 1], [1, 1]]
 
 
 def test_hand_squeeze_splits_the_in_hand_steps_by_how_their_episode_ended():
