@@ -9,6 +9,8 @@ by the position targets (a PD hand squeezes with kp x the error its target leave
     python docs/hand_squeeze.py --checkpoint checkpoints/teacher.pt --device cpu --num-envs 64 \\
         --episodes-per-object 16 --bench-tosses none --out /tmp/squeeze      # any evaluate.py flags
     python docs/hand_squeeze.py --palm-lobs --friction 0.5                  # the scripted closed hand, gentle lobs
+    python docs/hand_squeeze.py --squeeze-bias 0.3 --squeeze-joints all --checkpoint checkpoints/teacher.pt \\
+        --device cpu --num-envs 64 --episodes-per-object 48 --bench-tosses none --paired-tosses --out /tmp/sq03
 
 Prints, per run of episodes: the in-hand world-steps, the mean |torque| of the hand's joints, the share of joint-steps
 at 90% of the limit or more, and each joint's mean (scene.HAND_JOINTS' order: index, middle, ring, each MCP flexion,
@@ -16,6 +18,14 @@ MCP side, PIP, DIP; then the thumb's CMC, axial, MCP, IP); then the same for the
 ended caught, slipped and dropped in the hold (evaluate.py's classes), over all their in-hand steps and over each
 episode's first in-hand steps that a slip has too (fewer than half the hold): whether the lost objects were held
 more loosely from the start. CPU, minutes.
+
+--squeeze-bias B (action units; the hand's action maps [-1, 1] onto each joint's range) asks whether a harder squeeze
+would hold what slips: on every step the object is in the hand (env.held_steps > 0) the policy's action on the
+closing joints (--squeeze-joints: "all" of them, "fingers" without the thumb, "ring", the finger the teacher leaves
+idle) is raised by B before the clamp, i.e. each target moves B/2 of its joint's range further shut. The hand's
+closing joints are those scene.HAND_CLOSED bends (the MCP side joints stay as the policy has them). Run with
+--paired-tosses against the same command without the flag: the same throws, so docs/pool_seeds.py --ratio gives the
+change throw by throw. The action reaches the hand after the env's action latency, as every action does.
 """
 import math
 import os
@@ -26,6 +36,7 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import evaluate as ev  # noqa: E402
+import scene  # noqa: E402
 
 HAND = slice(6, 22)  # the hand's 16 actuated dofs after the arm's 6
 EFFORT_LIMIT = 0.93  # N m, every LEAP joint (assets/robots/leap_hand_right.urdf)
@@ -76,6 +87,35 @@ class Recorded:
         return getattr(self.policy, name)
 
 
+SQUEEZE_JOINTS = {  # which of the hand's 16 actions a squeeze raises: the ones scene.HAND_CLOSED bends
+    "all": [j for j, q in enumerate(scene.HAND_CLOSED) if q > 0],
+    "fingers": [j for j, q in enumerate(scene.HAND_CLOSED[:12]) if q > 0],
+    "ring": [j for j in range(8, 12) if scene.HAND_CLOSED[j] > 0],
+}
+
+
+class Squeezed:
+    """A policy whose hand actions on the closing joints are raised by `bias` on the steps the object is in the hand;
+    every other attribute is the policy's own (last_mean stays the policy's: the clamp count is of what it learned)."""
+
+    def __init__(self, policy, bias: float, joints: str = "all"):
+        if joints not in SQUEEZE_JOINTS:
+            raise ValueError(f"--squeeze-joints: one of {', '.join(SQUEEZE_JOINTS)}, got {joints!r}")
+        if not 0.0 < bias <= 2.0:
+            raise ValueError(f"--squeeze-bias: in (0, 2] action units (2 shuts a joint fully), got {bias}")
+        self.policy, self.bias, self.joints = policy, bias, [6 + j for j in SQUEEZE_JOINTS[joints]]
+
+    def __call__(self, obs, env, starts):
+        action = self.policy(obs, env, starts).clone()
+        held = (env.held_steps > 0).unsqueeze(-1)
+        squeezed = (action[:, self.joints] + self.bias).clamp(-1.0, 1.0)
+        action[:, self.joints] = torch.where(held, squeezed, action[:, self.joints])
+        return action
+
+    def __getattr__(self, name):
+        return getattr(self.policy, name)
+
+
 HELD_OUTCOMES = ("success", "slipped", "dropped_during_hold")  # the outcomes with in-hand steps (ricochet: none)
 
 
@@ -105,11 +145,11 @@ def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: to
     return {name: squeeze_stats(torques, in_hand & (label == i)) for i, name in enumerate(HELD_OUTCOMES)}
 
 
-def recording(run):
+def recording(run, squeeze: tuple[float, str] | None = None):
     """Wrap evaluate.py's episode runner (run_episodes or run_tosses) so that each run prints its squeeze, overall
-    and by how the episodes ended."""
+    and by how the episodes ended; with `squeeze` (bias, joints) the policy is Squeezed first."""
     def wrapped_run(policy, env, *args, **kwargs):
-        recorded = Recorded(policy)
+        recorded = Recorded(Squeezed(policy, *squeeze) if squeeze else policy)
         out = run(recorded, env, *args, **kwargs)
         torques, in_hand = torch.stack(recorded.torques).cpu(), torch.stack(recorded.in_hand).cpu()
         print("  " + describe(squeeze_stats(torques, in_hand)), flush=True)
@@ -125,13 +165,42 @@ def recording(run):
     return wrapped_run
 
 
+def pop_squeeze(argv: list[str]) -> tuple[float, str] | None:
+    """Take --squeeze-bias B and --squeeze-joints J out of argv (the rest goes to evaluate.py); None without a bias."""
+    values = {}
+    for flag in ("--squeeze-bias", "--squeeze-joints"):
+        if flag in argv:
+            i = argv.index(flag)
+            if i + 1 >= len(argv):
+                raise SystemExit(f"{flag} needs a value")
+            values[flag] = argv.pop(i + 1)
+            argv.pop(i)
+    if "--squeeze-bias" not in values:
+        if "--squeeze-joints" in values:
+            raise SystemExit("--squeeze-joints without --squeeze-bias: give the bias too")
+        return None
+    try:
+        bias = float(values["--squeeze-bias"])
+    except ValueError:
+        raise SystemExit(f"--squeeze-bias: a number, got {values['--squeeze-bias']!r}")
+    joints = values.get("--squeeze-joints", "all")
+    try:
+        Squeezed(None, bias, joints)
+    except ValueError as err:
+        raise SystemExit(str(err))
+    return bias, joints
+
+
 def main(argv: list[str]) -> None:
+    squeeze = pop_squeeze(argv)
+    if squeeze and "--palm-lobs" in argv:
+        raise SystemExit("--squeeze-bias acts on a checkpoint's policy, not on --palm-lobs' scripted hand")
     if "--palm-lobs" in argv:  # overhand_diagnosis.py's scripted lobs, each script's run measured
         import overhand_diagnosis
         ev.run_tosses = recording(ev.run_tosses)
         overhand_diagnosis.main(argv)
     else:  # an evaluate.py run of a checkpoint
-        ev.run_episodes = recording(ev.run_episodes)
+        ev.run_episodes = recording(ev.run_episodes, squeeze)
         ev.main(argv)
 
 

@@ -293,6 +293,42 @@ def test_hand_squeeze_splits_the_in_hand_steps_by_how_their_episode_ended():
                                                                 [False, True, True, False, False, False]]
 
 
+def test_squeeze_bias_shuts_only_the_closing_joints_of_worlds_holding_the_object(capsys):
+    """docs/hand_squeeze.py --squeeze-bias: a world holding its object gets its closing hand joints raised by the bias
+    (clamped to the action's range), the MCP side joints and the arm untouched; a world with nothing in the hand gets
+    the policy's action as it was; bad flags fail before anything is built."""
+    import hand_squeeze as hs
+    action = torch.zeros(2, 22)
+    action[0, 6] = 0.9  # index MCP flexion near the bound: the bias may only take it to 1
+
+    class Policy:
+        last_mean = "means"
+
+        def __call__(self, obs, env, starts):
+            return action.clone()
+
+    class Env:
+        held_steps = torch.tensor([5, 0])
+
+    squeezed = hs.Squeezed(Policy(), 0.3, "all")
+    out = squeezed(None, Env(), None)
+    assert squeezed.last_mean == "means"
+    closing = [6 + j for j, q in enumerate(hs.scene.HAND_CLOSED) if q > 0]
+    side = [6 + j for j in (1, 5, 9)]  # the three fingers' MCP side joints, which HAND_CLOSED leaves at 0
+    assert out[0, 6] == pytest.approx(1.0) and torch.allclose(out[0, closing[1:]], torch.full((12,), 0.3))
+    assert (out[0, side] == 0).all() and (out[0, :6] == 0).all() and (out[1] == 0).all()
+    ring = hs.Squeezed(Policy(), 0.5, "ring")(None, Env(), None)
+    assert ring[0].nonzero().flatten().tolist() == [6, 14, 16, 17]  # the index MCP's 0.9, then ring mcp, pip, dip
+    for argv, message in ((["--squeeze-bias", "3"], "in (0, 2]"), (["--squeeze-bias", "x"], "a number"),
+                          (["--squeeze-bias", "0.3", "--squeeze-joints", "pinky"], "one of all"),
+                          (["--squeeze-joints", "ring"], "without --squeeze-bias"),
+                          (["--squeeze-bias", "0.3", "--palm-lobs"], "scripted hand")):
+        with pytest.raises(SystemExit, match=re.escape(message)):
+            hs.main(list(argv))
+    argv = ["--squeeze-bias", "0.3", "--squeeze-joints", "ring", "--device", "cpu"]
+    assert hs.pop_squeeze(argv) == (0.3, "ring") and argv == ["--device", "cpu"]
+
+
 def test_memory_window_acts_on_exactly_the_last_k_observations():
     """docs/memory_horizon.py: with a window of K, every action is the one the plain policy would take had it seen
     only the episode's last K observations from a zero state (the whole episode while it is shorter than K), episode
