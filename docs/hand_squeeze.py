@@ -43,21 +43,30 @@ EFFORT_LIMIT = 0.93  # N m, every LEAP joint (assets/robots/leap_hand_right.urdf
 NEAR_LIMIT = 0.9  # share of the limit counted as "at the limit"
 
 
-def squeeze_stats(torques: torch.Tensor, in_hand: torch.Tensor) -> dict:
-    """torques (steps, worlds, 16) N m and in_hand (steps, worlds) bool -> the in-hand steps' squeeze."""
+CLOSING = [j for j, q in enumerate(scene.HAND_CLOSED) if q > 0]  # the hand joints a grasp bends (not the MCP sides)
+
+
+def squeeze_stats(torques: torch.Tensor, in_hand: torch.Tensor, actions: torch.Tensor | None = None) -> dict:
+    """torques (steps, worlds, 16) N m and in_hand (steps, worlds) bool -> the in-hand steps' squeeze; with the hand's
+    actions (steps, worlds, 16, after the clamp) also the share of closing-joint actions at the closed bound (+1: the
+    target at the joint's upper limit, where a bias cannot shut it further)."""
     held = torques.abs()[in_hand]  # (in-hand world-steps, 16)
     if not len(held):
         return {"steps": 0}
-    return {"steps": len(held), "mean": float(held.mean()),
-            "at_limit": float((held >= NEAR_LIMIT * EFFORT_LIMIT).float().mean()),
-            "per_joint": [float(v) for v in held.mean(0)]}
+    stats = {"steps": len(held), "mean": float(held.mean()),
+             "at_limit": float((held >= NEAR_LIMIT * EFFORT_LIMIT).float().mean()),
+             "per_joint": [float(v) for v in held.mean(0)]}
+    if actions is not None:
+        stats["closing_at_bound"] = float((actions[in_hand][:, CLOSING] >= 0.999).float().mean())
+    return stats
 
 
 def describe(stats: dict) -> str:
     if not stats["steps"]:
         return "no in-hand steps"
+    bound = (f"; closing actions at +1: {stats['closing_at_bound']:.1%}" if "closing_at_bound" in stats else "")
     return (f"in-hand world-steps {stats['steps']}: |hand torque| mean {stats['mean']:.3f} N m of {EFFORT_LIMIT} "
-            f"allowed; joint-steps at >= {NEAR_LIMIT:.0%} of it: {stats['at_limit']:.1%}; per joint mean "
+            f"allowed; joint-steps at >= {NEAR_LIMIT:.0%} of it: {stats['at_limit']:.1%}{bound}; per joint mean "
             + " ".join(f"{v:.2f}" for v in stats["per_joint"]))
 
 
@@ -69,7 +78,7 @@ class Recorded:
     policy's own (evaluate.py reads its last_mean)."""
 
     def __init__(self, policy):
-        self.policy, self.torques, self.in_hand, self.episode = policy, [], [], []
+        self.policy, self.torques, self.in_hand, self.episode, self.actions = policy, [], [], [], []
         self._waiting, self._launches = None, None
 
     def __call__(self, obs, env, starts):
@@ -81,14 +90,16 @@ class Recorded:
         self.torques.append(env.actuator_force[:, HAND].detach().clone())
         self.in_hand.append((env.held_steps > 0).clone())
         self.episode.append(self._launches - 1)
-        return self.policy(obs, env, starts)
+        action = self.policy(obs, env, starts)
+        self.actions.append(action[:, HAND].detach().clone())
+        return action
 
     def __getattr__(self, name):
         return getattr(self.policy, name)
 
 
 SQUEEZE_JOINTS = {  # which of the hand's 16 actions a squeeze raises: the ones scene.HAND_CLOSED bends
-    "all": [j for j, q in enumerate(scene.HAND_CLOSED) if q > 0],
+    "all": CLOSING,
     "fingers": [j for j, q in enumerate(scene.HAND_CLOSED[:12]) if q > 0],
     "ring": [j for j in range(8, 12) if scene.HAND_CLOSED[j] > 0],
 }
@@ -131,7 +142,7 @@ def first_in_hand(in_hand: torch.Tensor, episode: torch.Tensor, k: int) -> torch
 
 
 def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: torch.Tensor, records: dict,
-                       hold_steps: int) -> dict[str, dict]:
+                       hold_steps: int, actions: torch.Tensor | None = None) -> dict[str, dict]:
     """The squeeze of the in-hand steps split by how their episode ended (evaluate.classify of its record, joined on
     world and world_episode); steps of episodes evaluate.py did not count are left out."""
     outcome = ev.classify(records, hold_steps)
@@ -142,7 +153,7 @@ def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: to
         [HELD_OUTCOMES.index(o) if o in HELD_OUTCOMES else len(HELD_OUTCOMES) for o in outcome], dtype=torch.long)
     world_idx = torch.arange(torques.shape[1]).expand_as(episode)
     label = torch.where(episode >= 0, code[world_idx, episode.clamp_min(0)], torch.full_like(episode, -1))
-    return {name: squeeze_stats(torques, in_hand & (label == i)) for i, name in enumerate(HELD_OUTCOMES)}
+    return {name: squeeze_stats(torques, in_hand & (label == i), actions) for i, name in enumerate(HELD_OUTCOMES)}
 
 
 def recording(run, squeeze: tuple[float, str] | None = None):
@@ -152,14 +163,15 @@ def recording(run, squeeze: tuple[float, str] | None = None):
         recorded = Recorded(Squeezed(policy, *squeeze) if squeeze else policy)
         out = run(recorded, env, *args, **kwargs)
         torques, in_hand = torch.stack(recorded.torques).cpu(), torch.stack(recorded.in_hand).cpu()
-        print("  " + describe(squeeze_stats(torques, in_hand)), flush=True)
+        actions = torch.stack(recorded.actions).cpu()
+        print("  " + describe(squeeze_stats(torques, in_hand, actions)), flush=True)
         episode = torch.stack(recorded.episode).cpu()
-        for name, stats in squeeze_by_outcome(torques, in_hand, episode, out[0], env.hold_steps).items():
+        for name, stats in squeeze_by_outcome(torques, in_hand, episode, out[0], env.hold_steps, actions).items():
             print(f"    episodes ending {name}: " + describe(stats), flush=True)
         # the same phase for every class: the in-hand steps a slip has too (it is lost before half the hold)
         k = math.ceil(env.hold_steps / 2) - 1
         early = first_in_hand(in_hand, episode, k)
-        for name, stats in squeeze_by_outcome(torques, early, episode, out[0], env.hold_steps).items():
+        for name, stats in squeeze_by_outcome(torques, early, episode, out[0], env.hold_steps, actions).items():
             print(f"    their first {k} in-hand steps, ending {name}: " + describe(stats), flush=True)
         return out
     return wrapped_run

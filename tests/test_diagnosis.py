@@ -236,12 +236,16 @@ def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attrib
     assert stats["mean"] == pytest.approx((8 * 0.93 + 16 * 0.2) / 32, rel=1e-5)
     assert stats["per_joint"][0] == pytest.approx((0.93 + 0.2) / 2, rel=1e-5)
     assert hs.squeeze_stats(torques, torch.zeros(3, 2, dtype=torch.bool)) == {"steps": 0}
+    actions = torch.ones(3, 2, 16)  # every action at +1 on the unheld step, which must not count
+    actions[1, 0, hs.CLOSING[:3]] = 0.5  # held: 3 of the 13 closing joints short of the bound
+    actions[2, 1, 1] = -1.0  # an MCP side joint: not a closing joint, whatever it does
+    assert hs.squeeze_stats(torques, in_hand, actions)["closing_at_bound"] == pytest.approx(23 / 26)
 
     class Policy:
         last_mean = "means"
 
         def __call__(self, obs, env, starts):
-            return "action"
+            return torch.zeros(2, 22)
 
     class Env:
         actuator_force = torch.ones(2, 22)
@@ -251,7 +255,8 @@ def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attrib
     env = Env()
     recorded = hs.Recorded(Policy())
     ended = torch.tensor  # run_episodes' starts: the last step's done (all True at the first call)
-    assert recorded(None, env, ended([True, True])) == "action" and recorded.last_mean == "means"
+    assert (recorded(None, env, ended([True, True])) == 0).all() and recorded.last_mean == "means"
+    assert recorded.actions[0].shape == (2, 16)
     assert recorded.torques[0].shape == (2, 16) and recorded.in_hand[0].tolist() == [False, True]
     env.waiting = torch.tensor([False, True])  # world 0 thrown (its episode 0), world 1's episode ended
     recorded(None, env, ended([False, True]))
