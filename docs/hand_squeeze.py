@@ -46,10 +46,13 @@ NEAR_LIMIT = 0.9  # share of the limit counted as "at the limit"
 CLOSING = [j for j, q in enumerate(scene.HAND_CLOSED) if q > 0]  # the hand joints a grasp bends (not the MCP sides)
 
 
-def squeeze_stats(torques: torch.Tensor, in_hand: torch.Tensor, actions: torch.Tensor | None = None) -> dict:
+def squeeze_stats(torques: torch.Tensor, in_hand: torch.Tensor, actions: torch.Tensor | None = None,
+                  means: torch.Tensor | None = None) -> dict:
     """torques (steps, worlds, 16) N m and in_hand (steps, worlds) bool -> the in-hand steps' squeeze; with the hand's
     actions (steps, worlds, 16, after the clamp) also the share of closing-joint actions at the closed bound (+1: the
-    target at the joint's upper limit, where a bias cannot shut it further)."""
+    target at the joint's upper limit, where a bias cannot shut it further) and each joint's mean action; with the
+    policy's means (the same shape, before the clamp) each joint's share of means past the open bound (< -1: there
+    the training noise, std ~0.23, seldom moves the joint at all)."""
     held = torques.abs()[in_hand]  # (in-hand world-steps, 16)
     if not len(held):
         return {"steps": 0}
@@ -58,6 +61,9 @@ def squeeze_stats(torques: torch.Tensor, in_hand: torch.Tensor, actions: torch.T
              "per_joint": [float(v) for v in held.mean(0)]}
     if actions is not None:
         stats["closing_at_bound"] = float((actions[in_hand][:, CLOSING] >= 0.999).float().mean())
+        stats["action_per_joint"] = [float(v) for v in actions[in_hand].mean(0)]
+    if means is not None:
+        stats["past_open_per_joint"] = [float(v) for v in (means[in_hand] < -1.0).float().mean(0)]
     return stats
 
 
@@ -65,9 +71,14 @@ def describe(stats: dict) -> str:
     if not stats["steps"]:
         return "no in-hand steps"
     bound = (f"; closing actions at +1: {stats['closing_at_bound']:.1%}" if "closing_at_bound" in stats else "")
-    return (f"in-hand world-steps {stats['steps']}: |hand torque| mean {stats['mean']:.3f} N m of {EFFORT_LIMIT} "
+    text = (f"in-hand world-steps {stats['steps']}: |hand torque| mean {stats['mean']:.3f} N m of {EFFORT_LIMIT} "
             f"allowed; joint-steps at >= {NEAR_LIMIT:.0%} of it: {stats['at_limit']:.1%}{bound}; per joint mean "
             + " ".join(f"{v:.2f}" for v in stats["per_joint"]))
+    if "action_per_joint" in stats:
+        text += "; action per joint mean " + " ".join(f"{v:+.2f}" for v in stats["action_per_joint"])
+    if "past_open_per_joint" in stats:
+        text += "; means past the open bound per joint " + " ".join(f"{v:.0%}" for v in stats["past_open_per_joint"])
+    return text
 
 
 class Recorded:
@@ -79,6 +90,7 @@ class Recorded:
 
     def __init__(self, policy):
         self.policy, self.torques, self.in_hand, self.episode, self.actions = policy, [], [], [], []
+        self.means = []  # the policy's last_mean on the hand, where it keeps one (evaluate.py's policies do)
         self._waiting, self._launches = None, None
 
     def __call__(self, obs, env, starts):
@@ -92,6 +104,9 @@ class Recorded:
         self.episode.append(self._launches - 1)
         action = self.policy(obs, env, starts)
         self.actions.append(action[:, HAND].detach().clone())
+        mean = getattr(self.policy, "last_mean", None)
+        if isinstance(mean, torch.Tensor):
+            self.means.append(mean[:, HAND].detach().clone())
         return action
 
     def __getattr__(self, name):
@@ -142,7 +157,8 @@ def first_in_hand(in_hand: torch.Tensor, episode: torch.Tensor, k: int) -> torch
 
 
 def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: torch.Tensor, records: dict,
-                       hold_steps: int, actions: torch.Tensor | None = None) -> dict[str, dict]:
+                       hold_steps: int, actions: torch.Tensor | None = None,
+                       means: torch.Tensor | None = None) -> dict[str, dict]:
     """The squeeze of the in-hand steps split by how their episode ended (evaluate.classify of its record, joined on
     world and world_episode); steps of episodes evaluate.py did not count are left out."""
     outcome = ev.classify(records, hold_steps)
@@ -153,7 +169,8 @@ def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: to
         [HELD_OUTCOMES.index(o) if o in HELD_OUTCOMES else len(HELD_OUTCOMES) for o in outcome], dtype=torch.long)
     world_idx = torch.arange(torques.shape[1]).expand_as(episode)
     label = torch.where(episode >= 0, code[world_idx, episode.clamp_min(0)], torch.full_like(episode, -1))
-    return {name: squeeze_stats(torques, in_hand & (label == i), actions) for i, name in enumerate(HELD_OUTCOMES)}
+    return {name: squeeze_stats(torques, in_hand & (label == i), actions, means)
+            for i, name in enumerate(HELD_OUTCOMES)}
 
 
 def recording(run, squeeze: tuple[float, str] | None = None):
@@ -164,14 +181,18 @@ def recording(run, squeeze: tuple[float, str] | None = None):
         out = run(recorded, env, *args, **kwargs)
         torques, in_hand = torch.stack(recorded.torques).cpu(), torch.stack(recorded.in_hand).cpu()
         actions = torch.stack(recorded.actions).cpu()
-        print("  " + describe(squeeze_stats(torques, in_hand, actions)), flush=True)
+        # a mean for every step, or none (a policy without last_mean)
+        means = torch.stack(recorded.means).cpu() if len(recorded.means) == len(recorded.actions) else None
+        print("  " + describe(squeeze_stats(torques, in_hand, actions, means)), flush=True)
         episode = torch.stack(recorded.episode).cpu()
-        for name, stats in squeeze_by_outcome(torques, in_hand, episode, out[0], env.hold_steps, actions).items():
+        split = squeeze_by_outcome(torques, in_hand, episode, out[0], env.hold_steps, actions, means)
+        for name, stats in split.items():
             print(f"    episodes ending {name}: " + describe(stats), flush=True)
         # the same phase for every class: the in-hand steps a slip has too (it is lost before half the hold)
         k = math.ceil(env.hold_steps / 2) - 1
         early = first_in_hand(in_hand, episode, k)
-        for name, stats in squeeze_by_outcome(torques, early, episode, out[0], env.hold_steps, actions).items():
+        split = squeeze_by_outcome(torques, early, episode, out[0], env.hold_steps, actions, means)
+        for name, stats in split.items():
             print(f"    their first {k} in-hand steps, ending {name}: " + describe(stats), flush=True)
         return out
     return wrapped_run

@@ -240,9 +240,14 @@ def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attrib
     actions[1, 0, hs.CLOSING[:3]] = 0.5  # held: 3 of the 13 closing joints short of the bound
     actions[2, 1, 1] = -1.0  # an MCP side joint: not a closing joint, whatever it does
     assert hs.squeeze_stats(torques, in_hand, actions)["closing_at_bound"] == pytest.approx(23 / 26)
+    means = torch.full((3, 2, 16), -3.0)  # past the open bound everywhere, the unheld step included
+    means[2, 1, 8] = 0.0  # the ring MCP of one held world-step inside the range
+    stats = hs.squeeze_stats(torques, in_hand, actions, means)
+    assert stats["past_open_per_joint"][8] == pytest.approx(0.5) and stats["past_open_per_joint"][0] == 1.0
+    assert stats["action_per_joint"][hs.CLOSING[0]] == pytest.approx(0.75) and stats["action_per_joint"][1] == 0.0
 
     class Policy:
-        last_mean = "means"
+        last_mean = "means"  # not a tensor: recorded as no means
 
         def __call__(self, obs, env, starts):
             return torch.zeros(2, 22)
@@ -256,7 +261,7 @@ def test_hand_squeeze_counts_only_the_in_hand_steps_and_keeps_the_policys_attrib
     recorded = hs.Recorded(Policy())
     ended = torch.tensor  # run_episodes' starts: the last step's done (all True at the first call)
     assert (recorded(None, env, ended([True, True])) == 0).all() and recorded.last_mean == "means"
-    assert recorded.actions[0].shape == (2, 16)
+    assert recorded.actions[0].shape == (2, 16) and recorded.means == []
     assert recorded.torques[0].shape == (2, 16) and recorded.in_hand[0].tolist() == [False, True]
     env.waiting = torch.tensor([False, True])  # world 0 thrown (its episode 0), world 1's episode ended
     recorded(None, env, ended([False, True]))
