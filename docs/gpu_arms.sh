@@ -10,13 +10,14 @@
 # .gpu/warp_cache.part.00 /tmp/gpu/), and the run folder to resume staged in a call of its own (with the tree at 48
 # MiB, tree, checkpoint and log exceeded the 64 MiB in the fifty-sixth and fifty-seventh sessions, and in the
 # fifty-seventh tree and 15-MB checkpoint alone did too, so it resumed the slimmed checkpoints/teacher.pt; now 31 +
-# 15 + 2 MiB; 33 + 15 + 2 in the fifty-ninth):
-#     mkdir -p /tmp/gpu/runs/teacher_s59_B && cp runs/teacher_s59_B/* /tmp/gpu/runs/teacher_s59_B/
-# (carry ["runs/teacher_s59_B/checkpoint.pt", "runs/teacher_s59_B/progress.csv"]: one call in the fifty-eighth and
-# fifty-ninth sessions; if refused, one call per file, each copying its one file). Then,
+# 15 + 2 MiB; 33 + 15 + 2 in the fifty-ninth and sixtieth):
+#     mkdir -p /tmp/gpu/runs/teacher_s60_B && cp runs/teacher_s60_B/checkpoint.pt runs/teacher_s60_B/progress.csv \
+#         /tmp/gpu/runs/teacher_s60_B/
+# (carry ["runs/teacher_s60_B/checkpoint.pt", "runs/teacher_s60_B/progress.csv"]: one call in the fifty-eighth to
+# sixtieth sessions; if refused, one call per file, each copying its one file). Then,
 # carrying .gpu/SHA256 (carry [".gpu/SHA256"]; the run folder is taken from the tree if there, else from /tmp/gpu):
-#     ARMS="A: B:--gamma 0.995" TEACHER_RESUME=runs/teacher_s59_B \
-#         TEACHER_MIN=17 TEACHER_RATIO_TO="results/s59_seq32_h200/B_u3203_seed*" bash docs/gpu_arms.sh
+#     ARMS="A: B:--gamma 0.998" TEACHER_RESUME=runs/teacher_s60_B \
+#         TEACHER_MIN=17 TEACHER_RATIO_TO="results/s60_gamma_h200/B_u3280_seed*" bash docs/gpu_arms.sh
 # (not through a pipe before the fifty-sixth session's fix: a piped call waited for its arms)
 # then polls back to back: JOBS="/tmp/jobA:/tmp/repoA /tmp/jobB:/tmp/repoB" POLL_S=150 bash docs/gpu_poll.sh
 # (PYTHONPATH is not needed there), and the novel objects' sets with docs/gpu_eval_sets.sh (PYTHONPATH=$SITE).

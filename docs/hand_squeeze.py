@@ -17,15 +17,17 @@ at 90% of the limit or more, and each joint's mean (scene.HAND_JOINTS' order: in
 MCP side, PIP, DIP; then the thumb's CMC, axial, MCP, IP); then the same for the in-hand steps of the episodes that
 ended caught, slipped and dropped in the hold (evaluate.py's classes), over all their in-hand steps and over each
 episode's first in-hand steps that a slip has too (fewer than half the hold): whether the lost objects were held
-more loosely from the start. CPU, minutes.
+more loosely from the start. Beside each: the share of the closing joints' actions at the closed bound, each joint's
+mean action (after the clamp) and its share of policy means past the open bound. CPU, minutes.
 
 --squeeze-bias B (action units; the hand's action maps [-1, 1] onto each joint's range) asks whether a harder squeeze
 would hold what slips: on every step the object is in the hand (env.held_steps > 0) the policy's action on the
-closing joints (--squeeze-joints: "all" of them, "fingers" without the thumb, "ring", the finger the teacher leaves
-idle) is raised by B before the clamp, i.e. each target moves B/2 of its joint's range further shut. The hand's
-closing joints are those scene.HAND_CLOSED bends (the MCP side joints stay as the policy has them). Run with
---paired-tosses against the same command without the flag: the same throws, so docs/pool_seeds.py --ratio gives the
-change throw by throw. The action reaches the hand after the env's action latency, as every action does.
+closing joints (--squeeze-joints: "all" of them, "fingers" without the thumb, "ring", the finger whose joints give
+the least torque in hand) is raised by B before the clamp, i.e. each target moves B/2 of its joint's range further
+shut. The hand's closing joints are those scene.HAND_CLOSED bends (the MCP side joints stay as the policy has
+them). Run with --paired-tosses against the same command without the flag: the same throws, so docs/pool_seeds.py
+--ratio gives the change throw by throw. The action reaches the hand after the env's action latency (0-1 steps), as
+every action does.
 """
 import math
 import os
