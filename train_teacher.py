@@ -66,6 +66,10 @@ class TeacherCfg:
     #   (env.reset(stagger)): all at once, the first updates finish only failures, then a burst of catches, and the
     #   rate swings for ~25 updates (GPU, docs/benchmarks.md "A thirteenth resume"); a held-back world's GRU state
     #   stays zero until its normal wait begins
+    warmup_rollouts: int = 0  # rollouts collected and thrown away after the env's (re)start, before the first update:
+    #   the first rollouts of a start or resume finish only the episodes that failed early, and their update's KL ran
+    #   1.0-1.8x the run's, cutting the lr at every resume since update 2113 (docs/benchmarks.md "A twenty-second
+    #   resume"); each costs a rollout's env-steps (counted in env_steps) and no update
     # --- PPO ---
     epochs: int = 5  # passes over each rollout; LEAP_Hand_Sim / AllegroHand mini_epochs 5
     num_minibatches: int | None = None  # None -> 8 on CUDA (8192*32/8 = 32768 samples, LEAP/AllegroHand), 2 on CPU
@@ -733,6 +737,9 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
     budget_s = cfg.max_minutes * 60.0 if cfg.max_minutes is not None else math.inf
     warn_if_budget_spent(wall_before, budget_s, cfg.max_minutes)
     last_iteration_s, stopped_by, row, last_success = 0.0, "", {}, math.nan
+    if cfg.warmup_rollouts < 0:
+        raise ValueError(f"--warmup-rollouts: a count of rollouts, 0 or more, got {cfg.warmup_rollouts}")
+    warmups_left = cfg.warmup_rollouts
     try:
         while True:
             counters["wall_s"] = wall_before + time.time() - start
@@ -744,6 +751,15 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
             if stopped_by:
                 break
             t0 = time.time()
+            if warmups_left > 0:  # the worlds' episodes run on; nothing is learned from these steps
+                cursor, _ = collect_rollout(env, agent, buf, cursor, cfg, viewer)
+                counters["env_steps"] += cfg.horizon * env.num_envs * world
+                warmups_left -= 1
+                last_iteration_s = time.time() - t0  # a lower bound on an update's time, for the budget check
+                if main_rank:  # through the bar, so it is not torn
+                    bar.write(f"warm-up rollout {cfg.warmup_rollouts - warmups_left} of {cfg.warmup_rollouts}: "
+                              f"not learned from", file=sys.stderr)
+                continue
             cursor, rollout_stats = collect_rollout(env, agent, buf, cursor, cfg, viewer)
             sync()
             t1 = time.time()

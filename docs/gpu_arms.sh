@@ -16,7 +16,7 @@
 # (carry ["runs/teacher_s60_B/checkpoint.pt", "runs/teacher_s60_B/progress.csv"]: one call in the fifty-eighth to
 # sixtieth sessions; if refused, one call per file, each copying its one file). Then,
 # carrying .gpu/SHA256 (carry [".gpu/SHA256"]; the run folder is taken from the tree if there, else from /tmp/gpu):
-#     ARMS="A: B:--gamma 0.998" TEACHER_RESUME=runs/teacher_s60_B \
+#     ARMS="A:--warmup-rollouts 3 B:--gamma 0.998 --warmup-rollouts 3" TEACHER_RESUME=runs/teacher_s60_B \
 #         TEACHER_MIN=17 TEACHER_RATIO_TO="results/s60_gamma_h200/B_u3280_seed*" bash docs/gpu_arms.sh
 # (not through a pipe before the fifty-sixth session's fix: a piped call waited for its arms)
 # then polls back to back: JOBS="/tmp/jobA:/tmp/repoA /tmp/jobB:/tmp/repoB" POLL_S=150 bash docs/gpu_poll.sh

@@ -360,6 +360,30 @@ def test_resume_continues_counters_csv_and_budget(tiny_env, tmp_path):
     assert spent["update"] == 3 and spent["stopped_by"] == "max_minutes"  # budget already used up: no new update
 
 
+def test_warmup_rollouts_run_the_worlds_on_without_learning(tiny_env, tmp_path, monkeypatch):
+    """--warmup-rollouts N after a (re)start: N rollouts are collected before the first update and none is learned
+    from (one PPO update for N + 1 rollouts), their env-steps are counted, the log gets rows for updates only, and the
+    first update learns from the rollout after them (the call order); a negative count is refused."""
+    cfg = small_cfg(tmp_path, max_updates=1)
+    first = tt.train(cfg, env=tiny_env)
+    calls = []
+    collect, update = tt.collect_rollout, tt.ppo_update
+    monkeypatch.setattr(tt, "collect_rollout", lambda *a, **k: (calls.append("collect"), collect(*a, **k))[1])
+
+    monkeypatch.setattr(tt, "ppo_update", lambda *a, **k: (calls.append("update"), update(*a, **k))[1])
+    second = tt.train(dataclasses.replace(cfg, max_updates=2, resume=first["checkpoint"], warmup_rollouts=2),
+                      env=tiny_env)
+    assert calls == ["collect", "collect", "collect", "update"]
+    assert second["update"] == 2 and second["env_steps"] == (1 + 2 + 1) * cfg.horizon * cfg.num_envs
+    with open(Path(first["run_dir"]) / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(float(r["update"])) for r in rows] == [1, 2]
+    assert int(float(rows[1]["env_steps"])) == second["env_steps"]
+    with pytest.raises(ValueError, match="--warmup-rollouts"):
+        tt.train(dataclasses.replace(cfg, max_updates=3, resume=second["checkpoint"], warmup_rollouts=-1),
+                 env=tiny_env)
+
+
 def test_resume_from_a_slimmed_checkpoint_continues_with_a_fresh_optimiser(tiny_env, tmp_path, capsys, request):
     """checkpoints/teacher.pt is committed without the optimiser and RNG states: --resume still continues the run,
     with fresh Adam moments at the lr the run had adapted to (not the initial --lr)."""
