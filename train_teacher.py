@@ -740,6 +740,7 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
     if cfg.warmup_rollouts < 0:
         raise ValueError(f"--warmup-rollouts: a count of rollouts, 0 or more, got {cfg.warmup_rollouts}")
     warmups_left = cfg.warmup_rollouts
+    rollout_env_steps = cfg.horizon * env.num_envs * world  # all ranks' worlds
     try:
         while True:
             counters["wall_s"] = wall_before + time.time() - start
@@ -753,7 +754,7 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
             t0 = time.time()
             if warmups_left > 0:  # the worlds' episodes run on; nothing is learned from these steps
                 cursor, _ = collect_rollout(env, agent, buf, cursor, cfg, viewer)
-                counters["env_steps"] += cfg.horizon * env.num_envs * world
+                counters["env_steps"] += rollout_env_steps
                 warmups_left -= 1
                 last_iteration_s = time.time() - t0  # a lower bound on an update's time, for the budget check
                 if main_rank:  # through the bar, so it is not torn
@@ -770,14 +771,14 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
             sync()
             t2 = time.time()
             counters["update"] += 1
-            counters["env_steps"] += cfg.horizon * env.num_envs * world  # all ranks' worlds
+            counters["env_steps"] += rollout_env_steps
             bench = None
             if bench_env is not None and cfg.bench_every > 0 and counters["update"] % cfg.bench_every == 0:
                 bench = run_benchmark(agent, bench_env)  # rank 0 only (the others have no bench_env)
             rollout_stats, update_stats = reduce_stats(rollout_stats, update_stats)  # global rates and means
             t3 = time.time()
             counters["wall_s"] = wall_before + t3 - start
-            perf = {"perf/env_steps_per_s": cfg.horizon * env.num_envs * world / (t2 - t0), "perf/collect_s": t1 - t0,
+            perf = {"perf/env_steps_per_s": rollout_env_steps / (t2 - t0), "perf/collect_s": t1 - t0,
                     "perf/learn_s": t2 - t1, "perf/bench_s": t3 - t2,
                     # 1 on a process's first update: the curve marks resumes (every world restarts its episode there)
                     "perf/process_start": float(counters["update"] == first_update)}

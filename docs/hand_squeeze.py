@@ -115,11 +115,19 @@ class Recorded:
         return getattr(self.policy, name)
 
 
-SQUEEZE_JOINTS = {  # which of the hand's 16 actions a squeeze raises: the ones scene.HAND_CLOSED bends
+SQUEEZE_JOINTS = {  # which of the hand's 16 actions a squeeze raises, of the closing ones
     "all": CLOSING,
-    "fingers": [j for j, q in enumerate(scene.HAND_CLOSED[:12]) if q > 0],
-    "ring": [j for j in range(8, 12) if scene.HAND_CLOSED[j] > 0],
+    "fingers": [j for j in CLOSING if not scene.HAND_JOINTS[j].startswith("thumb")],
+    "ring": [j for j in CLOSING if scene.HAND_JOINTS[j].startswith("ring")],
 }
+
+
+def check_squeeze(bias: float, joints: str) -> None:
+    """ValueError unless the bias and the joint group make a squeeze."""
+    if joints not in SQUEEZE_JOINTS:
+        raise ValueError(f"--squeeze-joints: one of {', '.join(SQUEEZE_JOINTS)}, got {joints!r}")
+    if not 0.0 < bias <= 2.0:
+        raise ValueError(f"--squeeze-bias: in (0, 2] action units (2 shuts a joint fully), got {bias}")
 
 
 class Squeezed:
@@ -127,11 +135,8 @@ class Squeezed:
     every other attribute is the policy's own (last_mean stays the policy's: the clamp count is of what it learned)."""
 
     def __init__(self, policy, bias: float, joints: str = "all"):
-        if joints not in SQUEEZE_JOINTS:
-            raise ValueError(f"--squeeze-joints: one of {', '.join(SQUEEZE_JOINTS)}, got {joints!r}")
-        if not 0.0 < bias <= 2.0:
-            raise ValueError(f"--squeeze-bias: in (0, 2] action units (2 shuts a joint fully), got {bias}")
-        self.policy, self.bias, self.joints = policy, bias, [6 + j for j in SQUEEZE_JOINTS[joints]]
+        check_squeeze(bias, joints)
+        self.policy, self.bias, self.joints = policy, bias, [HAND.start + j for j in SQUEEZE_JOINTS[joints]]
 
     def __call__(self, obs, env, starts):
         action = self.policy(obs, env, starts).clone()
@@ -220,7 +225,7 @@ def pop_squeeze(argv: list[str]) -> tuple[float, str] | None:
         raise SystemExit(f"--squeeze-bias: a number, got {values['--squeeze-bias']!r}")
     joints = values.get("--squeeze-joints", "all")
     try:
-        Squeezed(None, bias, joints)
+        check_squeeze(bias, joints)
     except ValueError as err:
         raise SystemExit(str(err))
     return bias, joints
