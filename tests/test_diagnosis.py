@@ -386,3 +386,44 @@ def test_memory_window_acts_on_exactly_the_last_k_observations():
         mh.main(["--window", "many"])
     with pytest.raises(SystemExit, match=">= 0"):
         mh.main(["--window", "-3"])
+
+
+def test_slip_exit_names_the_side_of_the_hand_each_lost_object_left_through():
+    """docs/slip_exit.py: a lost object's exit is its episode's last step out of the hold sphere after a step in it
+    (not a step of the next episode), read in the palm's frame: a palm rotated half a turn about its normal sends an
+    object that leaves along world +x out past the wrist, not the fingertips; an episode that ends in hand has no exit."""
+    import slip_exit as se
+    # the palm frame: a palm turned 180 deg about z sees world +x as its -x, world +y as its -y
+    half_turn = torch.tensor([0.0, 0.0, 1.0, 0.0])
+    assert torch.allclose(se.palm_frame(half_turn, torch.tensor([1.0, 2.0, 3.0])), torch.tensor([-1.0, -2.0, 3.0]),
+                          atol=1e-6)
+    sides = se.exit_side(torch.tensor([[0.0, 0.0, 0.2], [0.0, 0.0, -0.2], [0.2, 0.05, 0.0], [-0.2, 0.0, 0.1],
+                                       [0.0, -0.2, 0.0], [0.01, 0.2, -0.1]]))
+    assert [se.SIDES[i] for i in sides] == list(se.SIDES)
+    hold_steps = 6
+    # world 0: episode 0 in hand on steps 1-2, out on 3 (a slip out past the fingertips), in again 4, out 5 (the last
+    # exit: off the palm face); world 1: episode 0 in hand until its last step 2, episode 1 from step 3 (out): the
+    # change of episode is no exit; world 2: its episode ends in hand (never seen to leave)
+    in_hand = torch.tensor([[0, 0, 0], [1, 1, 1], [1, 1, 1], [0, 0, 1], [1, 0, 1], [0, 0, 1]], dtype=torch.bool)
+    episode = torch.tensor([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 1, 0], [0, 1, 0], [0, 1, 0]])
+    last = se.last_exits(in_hand, episode)
+    assert last.tolist() == [[5, -1], [-1, -1], [-1, -1]]
+    offsets = torch.zeros(6, 3, 3)
+    offsets[3, 0] = torch.tensor([0.13, 0.0, 0.02])  # the first exit, past the fingertips
+    offsets[4, 0] = torch.tensor([0.0, 0.0, 0.10])
+    offsets[5, 0] = torch.tensor([0.0, 0.02, 0.13])  # the last: off the face, moving up
+    gravity = torch.tensor([0.0, 0.0, -1.0]).expand(6, 3, 3)  # a palm facing up: gravity into the palm
+    records = {"world": np.array([0, 1, 2]), "world_episode": np.array([0, 0, 0]), "mode": np.array([0.0, 0.0, 0.0]),
+               "success": np.array([False, False, False]), "blowup": np.array([False, False, False]),
+               "touched": np.array([True, True, True]), "held_max": np.array([2, 2, 5]),
+               "in_hand": np.array([True, True, True])}
+    table = se.exit_table(in_hand, episode, offsets, gravity, records, hold_steps)
+    slipped = table["underhand slipped"]
+    assert slipped["episodes"] == 2 and slipped["no_exit"] == 1 and slipped["with_gravity"] == 0
+    assert slipped["sides"]["palm face (+z)"] == 1 and sum(slipped["sides"].values()) == 1
+    dropped = table["underhand dropped_during_hold"]  # world 2: held 5 of 6 steps, a drop; it never left
+    assert dropped["episodes"] == 1 and dropped["no_exit"] == 1
+    assert table["overhand slipped"]["episodes"] == 0
+    # falling out of a palm that faces down counts as with gravity
+    table = se.exit_table(in_hand, episode, offsets, -gravity, records, hold_steps)
+    assert table["underhand slipped"]["with_gravity"] == 1
