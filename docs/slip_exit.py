@@ -19,6 +19,7 @@ the exits whose last step's motion points within 60 degrees of gravity as the pa
 outcome's mean offset over its first in-hand steps (the steps a slip has too, as docs/hand_squeeze.py splits them).
 Printed per run of episodes, overhand and underhand apart (the palm meets gravity differently in each). CPU, minutes.
 """
+import itertools
 import math
 import os
 import sys
@@ -94,24 +95,28 @@ def exit_table(in_hand: torch.Tensor, episode: torch.Tensor, offsets: torch.Tens
     return table
 
 
+SIZES = (("x0.8-1.0", lambda scale: scale <= 1.0 + 1e-6), ("x1.15-1.65", lambda scale: scale > 1.0 + 1e-6))
+
+
 def sitting(in_hand: torch.Tensor, episode: torch.Tensor, offsets: torch.Tensor, records: dict, hold_steps: int,
             k: int) -> dict:
-    """Per mode and outcome with in-hand steps: the mean palm-frame offset (m) over each episode's first k in-hand
-    steps and the number of such world-steps."""
+    """Per mode, object size (SIZES: a larger object's centre sits further from the palm) and outcome with in-hand
+    steps: the mean palm-frame offset (m) over each episode's first k in-hand steps and the number of such
+    world-steps."""
     early = hs.first_in_hand(in_hand, episode, k)
     outcome = ev.classify(records, hold_steps)
     worlds, eps = records["world"].astype(int), records["world_episode"].astype(int)
     width = max(int(episode.max()) + 1, int(eps.max()) + 1 if len(eps) else 1)
     label = {}
-    for mode_name, is_mode in (("overhand", records["mode"] >= 0.5), ("underhand", records["mode"] < 0.5)):
-        for name in hs.HELD_OUTCOMES:
-            mask = torch.zeros(in_hand.shape[1], width, dtype=torch.bool)
-            rows = is_mode & (outcome == name)
-            mask[torch.as_tensor(worlds[rows]), torch.as_tensor(eps[rows])] = True
-            member = mask[torch.arange(in_hand.shape[1]).expand_as(episode), episode.clamp_min(0)] & (episode >= 0)
-            chosen = offsets[early & member]
-            label[f"{mode_name} {name}"] = {"steps": int(len(chosen)),
-                                            "mean_offset": [float(v) for v in chosen.mean(0)] if len(chosen) else None}
+    for (mode_name, is_mode), (size_name, is_size), name in itertools.product(
+            (("overhand", records["mode"] >= 0.5), ("underhand", records["mode"] < 0.5)), SIZES, hs.HELD_OUTCOMES):
+        mask = torch.zeros(in_hand.shape[1], width, dtype=torch.bool)
+        rows = is_mode & is_size(records["scale"]) & (outcome == name)
+        mask[torch.as_tensor(worlds[rows]), torch.as_tensor(eps[rows])] = True
+        member = mask[torch.arange(in_hand.shape[1]).expand_as(episode), episode.clamp_min(0)] & (episode >= 0)
+        chosen = offsets[early & member]
+        label[f"{mode_name} {size_name} {name}"] = {"steps": int(len(chosen)),
+                                        "mean_offset": [float(v) for v in chosen.mean(0)] if len(chosen) else None}
     return label
 
 

@@ -427,3 +427,13 @@ def test_slip_exit_names_the_side_of_the_hand_each_lost_object_left_through():
     # falling out of a palm that faces down counts as with gravity
     table = se.exit_table(in_hand, episode, offsets, -gravity, records, hold_steps)
     assert table["underhand slipped"]["with_gravity"] == 1
+    # where they sat: each episode's first in-hand step, split by the object's size
+    offsets[1, 0] = torch.tensor([0.0, 0.0, 0.05])
+    offsets[1, 1] = torch.tensor([0.0, 0.0, 0.08])
+    records["scale"] = np.array([1.0, 1.3, 1.65])
+    seated = se.sitting(in_hand, episode, offsets, records, hold_steps, 1)
+    assert seated["underhand x0.8-1.0 slipped"]["steps"] == 1
+    assert seated["underhand x0.8-1.0 slipped"]["mean_offset"][2] == pytest.approx(0.05)
+    assert seated["underhand x1.15-1.65 slipped"]["mean_offset"][2] == pytest.approx(0.08)
+    assert seated["underhand x1.15-1.65 dropped_during_hold"]["steps"] == 1  # world 2, its first in-hand step
+    assert seated["overhand x0.8-1.0 success"] == {"steps": 0, "mean_offset": None}
