@@ -60,14 +60,14 @@ def exit_side(offset: torch.Tensor) -> torch.Tensor:
 def last_exits(in_hand: torch.Tensor, episode: torch.Tensor) -> torch.Tensor:
     """in_hand and episode (steps, worlds) -> (worlds, episodes) of the step each episode's object last left the hand
     (out of it on that step, in it on the step before, the same episode on both), -1 where it never did."""
-    steps, worlds = in_hand.shape
-    width = int(episode.max()) + 1 if episode.numel() else 1
+    worlds = in_hand.shape[1]
+    width = max(int(episode.max()) + 1, 1) if episode.numel() else 1
     left = torch.zeros_like(in_hand)
     left[1:] = in_hand[:-1] & ~in_hand[1:] & (episode[1:] == episode[:-1]) & (episode[1:] >= 0)
     t, w = torch.nonzero(left, as_tuple=True)
-    last = torch.full((worlds * max(width, 1),), -1, dtype=torch.long)
+    last = torch.full((worlds * width,), -1, dtype=torch.long)
     last.scatter_reduce_(0, w * width + episode[t, w], t, reduce="amax")
-    return last.view(worlds, max(width, 1))
+    return last.view(worlds, width)
 
 
 def exit_table(in_hand: torch.Tensor, episode: torch.Tensor, offsets: torch.Tensor, gravity: torch.Tensor,
