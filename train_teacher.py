@@ -137,6 +137,8 @@ def resolve_cfg(cfg: TeacherCfg, env=None) -> TeacherCfg:
                          f"rollout (num_envs {cfg.num_envs} x horizon/seq_len {cfg.horizon // cfg.seq_len})")
     if cfg.lr_schedule not in ("adaptive", "fixed"):
         raise ValueError(f"lr_schedule must be 'adaptive' or 'fixed', got {cfg.lr_schedule!r}")
+    if cfg.warmup_rollouts < 0:
+        raise ValueError(f"--warmup-rollouts: a count of rollouts, 0 or more, got {cfg.warmup_rollouts}")
     return cfg
 
 
@@ -737,8 +739,6 @@ def train(cfg: TeacherCfg, env=None, bench_env=None) -> dict:
     budget_s = cfg.max_minutes * 60.0 if cfg.max_minutes is not None else math.inf
     warn_if_budget_spent(wall_before, budget_s, cfg.max_minutes)
     last_iteration_s, stopped_by, row, last_success = 0.0, "", {}, math.nan
-    if cfg.warmup_rollouts < 0:
-        raise ValueError(f"--warmup-rollouts: a count of rollouts, 0 or more, got {cfg.warmup_rollouts}")
     warmups_left = cfg.warmup_rollouts
     rollout_env_steps = cfg.horizon * env.num_envs * world  # all ranks' worlds
     try:

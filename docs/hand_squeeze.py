@@ -163,19 +163,25 @@ def first_in_hand(in_hand: torch.Tensor, episode: torch.Tensor, k: int) -> torch
     return in_hand & (count - before <= k)
 
 
+def step_labels(episode: torch.Tensor, records: dict, record_codes) -> torch.Tensor:
+    """Each step's code (steps, worlds): the record_codes entry (an int per record) of the record of that step's world
+    and episode (joined on world and world_episode); -1 where evaluate.py counted no such episode."""
+    worlds, eps = records["world"].astype(int), records["world_episode"].astype(int)
+    width = max(int(episode.max()) + 1, int(eps.max()) + 1 if len(eps) else 1)
+    code = torch.full((episode.shape[1], width), -1, dtype=torch.long)  # per (world, episode)
+    code[torch.as_tensor(worlds), torch.as_tensor(eps)] = torch.as_tensor(record_codes, dtype=torch.long)
+    world_idx = torch.arange(episode.shape[1]).expand_as(episode)
+    return torch.where(episode >= 0, code[world_idx, episode.clamp_min(0)], torch.full_like(episode, -1))
+
+
 def squeeze_by_outcome(torques: torch.Tensor, in_hand: torch.Tensor, episode: torch.Tensor, records: dict,
                        hold_steps: int, actions: torch.Tensor | None = None,
                        means: torch.Tensor | None = None) -> dict[str, dict]:
     """The squeeze of the in-hand steps split by how their episode ended (evaluate.classify of its record, joined on
     world and world_episode); steps of episodes evaluate.py did not count are left out."""
     outcome = ev.classify(records, hold_steps)
-    worlds, eps = records["world"].astype(int), records["world_episode"].astype(int)
-    width = max(int(episode.max()) + 1, int(eps.max()) + 1 if len(eps) else 1)
-    code = torch.full((torques.shape[1], width), -1, dtype=torch.long)  # per (world, episode): outcome index
-    code[torch.as_tensor(worlds), torch.as_tensor(eps)] = torch.as_tensor(
-        [HELD_OUTCOMES.index(o) if o in HELD_OUTCOMES else len(HELD_OUTCOMES) for o in outcome], dtype=torch.long)
-    world_idx = torch.arange(torques.shape[1]).expand_as(episode)
-    label = torch.where(episode >= 0, code[world_idx, episode.clamp_min(0)], torch.full_like(episode, -1))
+    label = step_labels(episode, records, [HELD_OUTCOMES.index(o) if o in HELD_OUTCOMES else len(HELD_OUTCOMES)
+                                           for o in outcome])
     return {name: squeeze_stats(torques, in_hand & (label == i), actions, means)
             for i, name in enumerate(HELD_OUTCOMES)}
 

@@ -40,6 +40,11 @@ LOST = ("slipped", "dropped_during_hold")
 GRAVITY_COS = 0.5  # cos 60 deg
 
 
+def modes(records: dict) -> tuple:
+    """(name, record mask) of each throw mode, as evaluate.py's per_mode table splits them (mode 1: overhand)."""
+    return ("overhand", records["mode"] >= 0.5), ("underhand", records["mode"] < 0.5)
+
+
 def palm_frame(palm_quat: torch.Tensor, world_vec: torch.Tensor) -> torch.Tensor:
     """World-frame vectors (..., 3) in the frame of the palm whose orientation is palm_quat (..., 4; x, y, z, w)."""
     conjugate = torch.cat([-palm_quat[..., :3], palm_quat[..., 3:]], dim=-1)
@@ -77,7 +82,7 @@ def exit_table(in_hand: torch.Tensor, episode: torch.Tensor, offsets: torch.Tens
     outcome = ev.classify(records, hold_steps)
     last = last_exits(in_hand, episode)
     table = {}
-    for mode_name, is_mode in (("overhand", records["mode"] >= 0.5), ("underhand", records["mode"] < 0.5)):
+    for mode_name, is_mode in modes(records):
         for name in LOST:
             rows = np.nonzero(is_mode & (outcome == name))[0]
             entry = {"episodes": int(len(rows)), "sides": dict.fromkeys(SIDES, 0), "with_gravity": 0, "no_exit": 0}
@@ -105,19 +110,18 @@ def sitting(in_hand: torch.Tensor, episode: torch.Tensor, offsets: torch.Tensor,
     world-steps."""
     early = hs.first_in_hand(in_hand, episode, k)
     outcome = ev.classify(records, hold_steps)
-    worlds, eps = records["world"].astype(int), records["world_episode"].astype(int)
-    width = max(int(episode.max()) + 1, int(eps.max()) + 1 if len(eps) else 1)
-    label = {}
-    for (mode_name, is_mode), (size_name, is_size), name in itertools.product(
-            (("overhand", records["mode"] >= 0.5), ("underhand", records["mode"] < 0.5)), SIZES, hs.HELD_OUTCOMES):
-        mask = torch.zeros(in_hand.shape[1], width, dtype=torch.bool)
-        rows = is_mode & is_size(records["scale"]) & (outcome == name)
-        mask[torch.as_tensor(worlds[rows]), torch.as_tensor(eps[rows])] = True
-        member = mask[torch.arange(in_hand.shape[1]).expand_as(episode), episode.clamp_min(0)] & (episode >= 0)
-        chosen = offsets[early & member]
-        label[f"{mode_name} {size_name} {name}"] = {"steps": int(len(chosen)),
-                                        "mean_offset": [float(v) for v in chosen.mean(0)] if len(chosen) else None}
-    return label
+    groups = list(itertools.product(modes(records), SIZES, hs.HELD_OUTCOMES))
+    # each record's group index (len(groups) for an outcome without in-hand steps), then each step's
+    group_of = np.full(len(outcome), len(groups))
+    for i, ((_, is_mode), (_, is_size), name) in enumerate(groups):
+        group_of[is_mode & is_size(records["scale"]) & (outcome == name)] = i
+    label = hs.step_labels(episode, records, group_of)
+    seated = {}
+    for i, ((mode_name, _), (size_name, _), name) in enumerate(groups):
+        chosen = offsets[early & (label == i)]
+        seated[f"{mode_name} {size_name} {name}"] = {
+            "steps": int(len(chosen)), "mean_offset": [float(v) for v in chosen.mean(0)] if len(chosen) else None}
+    return seated
 
 
 class Positions(hs.Recorded):
